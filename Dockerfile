@@ -11,7 +11,7 @@ RUN apt-get update \
         libopenni2-0 libopenni2-dev libusb-1.0-0 \
  && rm -rf /var/lib/apt/lists/*
 WORKDIR /opt/physkel
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md __init__.py __main__.py ./
 COPY dynamics ./dynamics
 COPY drivers ./drivers
 COPY service ./service
@@ -23,7 +23,7 @@ RUN useradd --system --create-home --groups plugdev physkel && mkdir -p /var/cac
  && chown physkel /var/cache/physkel
 USER physkel
 # Compile the kernels at build time, so the first start only loads them.
-RUN python3 -c "import dynamics; dynamics.warm_up()" \
+RUN python3 -c "from physkel import dynamics; dynamics.warm_up()" \
  && physkel correct /opt/physkel/service/samples/Ges01_wavehand.csv -o /tmp/warm.physkel --mode online \
  && physkel correct /opt/physkel/service/samples/Ges01_wavehand.csv -o /tmp/warm.physkel && rm /tmp/warm.physkel
 EXPOSE 7447

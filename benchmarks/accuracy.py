@@ -33,16 +33,16 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])   # this folder would shadow the packages
+sys.path[0] = str(Path(__file__).resolve().parents[1])   # the checkout, for the benchmarks.* helpers
 
 from benchmarks.corrupt import CLEAN, KIND_NAMES, OCCLUSION, Corruption, corrupt   # noqa: E402
 from benchmarks.filters import HOLT_PRESETS, holt, one_euro   # noqa: E402
 from benchmarks.scoring import MODELLED, CaseScore, score_case, summarize   # noqa: E402
-from drivers.files import read_recording   # noqa: E402
-from drivers.files.assemble import recording   # noqa: E402
-from drivers.frames import NOT_TRACKED, REPAIRED, CorrectedFrame, Recording   # noqa: E402
-from dynamics.layouts import KINECT_V2   # noqa: E402
-from dynamics.offline import Settings, correct_recording   # noqa: E402
+from physkel.drivers.files import read_recording   # noqa: E402
+from physkel.drivers.files.assemble import recording   # noqa: E402
+from physkel.dynamics.frames import NOT_TRACKED, REPAIRED, CorrectedFrame, Recording   # noqa: E402
+from physkel.dynamics.layouts import KINECT_V2   # noqa: E402
+from physkel.dynamics.offline import Settings, correct_recording   # noqa: E402
 
 CMU = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap" / "cmu"
 DUPLICATES = {"scaled_131_01.bvh"}
@@ -179,9 +179,9 @@ def online_method(overrides: dict[str, object]):
     """(run(case) -> (joints, flags), settings as a dict, note) for physkel online, or run None with the
     reason in the note when dynamics.online cannot be imported."""
     try:
-        from dynamics.online import OnlineSettings, Pipeline
+        from physkel.dynamics.online import OnlineSettings, Pipeline
     except Exception as exc:        # missing, or half-written: either way the other rows still run
-        if isinstance(exc, ModuleNotFoundError) and exc.name == "dynamics.online":
+        if isinstance(exc, ModuleNotFoundError) and exc.name == "physkel.dynamics.online":
             return None, overrides, NOT_AVAILABLE
         return None, overrides, f"n/a (dynamics.online failed to import: {type(exc).__name__}: {exc})"
     base = OnlineSettings()

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.frames import INFERRED, TRACKED
-from dynamics.layouts import KINECT_V2, Layout
+from physkel.dynamics.frames import INFERRED, TRACKED
+from physkel.dynamics.layouts import KINECT_V2, Layout
 
 CLEAN, SPIKE, OCCLUSION, SWAP = 0, 1, 2, 3
 KIND_NAMES = {SPIKE: "spike", OCCLUSION: "occlusion", SWAP: "swap"}

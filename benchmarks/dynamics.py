@@ -9,19 +9,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
-from pathlib import Path
-
-# Run as a script, this file's folder comes first on sys.path and its name would shadow the package.
-sys.path[0] = str(Path(__file__).resolve().parents[1])
 
 import numpy as np
 import pinocchio as pin
 
-import dynamics
-from dynamics.urdf import to_urdf
+from physkel import dynamics
+from physkel.dynamics.urdf import to_urdf
 
 
 def per_call_us(fn, n: int, repeat: int) -> float:

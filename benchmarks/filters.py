@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.frames import INFERRED
+from physkel.dynamics.frames import INFERRED
 
 
 @dataclass(frozen=True)

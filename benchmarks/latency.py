@@ -20,7 +20,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])   # this folder would shadow the packages
+sys.path[0] = str(Path(__file__).resolve().parents[1])   # the checkout, for the benchmarks.* helpers
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "service/samples/Ges01_wavehand.csv"
@@ -47,7 +47,7 @@ BARE_PUBLISHER = textwrap.dedent("""
 
 def ntu_file(path: Path, bodies: int) -> None:
     """The bundled Kinect v2 sample as an NTU .skeleton file with `bodies` people side by side."""
-    from drivers.files import read_recording
+    from physkel.drivers.files import read_recording
     rec = read_recording(SAMPLE)
     lines = [str(len(rec.frames))]
     for f in rec.frames:
@@ -77,7 +77,7 @@ def collect(port: int, key: str, seconds: float) -> tuple[list[float], int]:
 
 def daemon_latency(source: Path, seconds: float) -> tuple[list[float], int]:
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--source", f"replay:{source}?loop=1",
+    proc = subprocess.Popen([sys.executable, "-m", "physkel", "serve", "--source", f"replay:{source}?loop=1",
                              "--sensor-id", "bench", "--listen", endpoint(free_port()), "--connect", endpoint(port)],
                             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -103,7 +103,7 @@ def startup() -> float:
         first: list[float] = []
         s.declare_subscriber("physkel/boot/frames", lambda _: first or first.append(time.monotonic()))
         t0 = time.monotonic()
-        proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--source", f"replay:{SAMPLE}",
+        proc = subprocess.Popen([sys.executable, "-m", "physkel", "serve", "--source", f"replay:{SAMPLE}",
                                  "--sensor-id", "boot", "--listen", endpoint(free_port()), "--connect", endpoint(port)],
                                 cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         while not first and time.monotonic() - t0 < 30:
@@ -116,9 +116,9 @@ def startup() -> float:
 def paced_step_cost() -> tuple[float, float]:
     """p50 microseconds of one frame's pipeline step + encoding, back to back and paced at 30 Hz in
     this process: the difference is what idling between frames costs on this machine (cold caches)."""
-    from drivers.files import read_recording
-    from dynamics.online import OnlineSettings, Pipeline
-    from service.protocol import encode_frame
+    from physkel.drivers.files import read_recording
+    from physkel.dynamics.online import OnlineSettings, Pipeline
+    from physkel.service.protocol import encode_frame
     rec = read_recording(SAMPLE)
     out = []
     for pace in (0.0, 1 / 30):

@@ -38,7 +38,7 @@ def main() -> None:
         capture, output = Path(tmp) / "hour.csv", Path(tmp) / "hour.physkel"
         looped_capture(args.source, args.frames, capture)
         size = capture.stat().st_size
-        cmd = [sys.executable, "-m", "service.cli", "correct", str(capture), "-o", str(output), "--mode", "offline"]
+        cmd = [sys.executable, "-m", "physkel", "correct", str(capture), "-o", str(output), "--mode", "offline"]
         subprocess.run(cmd, cwd=REPO, check=True, capture_output=True)     # warm the kernel cache
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=REPO, check=True, capture_output=True, text=True)

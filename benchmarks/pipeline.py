@@ -15,14 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])   # this folder would shadow the packages
+sys.path[0] = str(Path(__file__).resolve().parents[1])   # the checkout, for the benchmarks.* helpers
 
 import pinocchio as pin   # noqa: E402
 
-from drivers.files import read_recording   # noqa: E402
-from drivers.frames import Body, Frame   # noqa: E402
-from dynamics.online import OnlineSettings, Pipeline   # noqa: E402
-from dynamics.urdf import to_urdf   # noqa: E402
+from physkel.drivers.files import read_recording   # noqa: E402
+from physkel.dynamics.frames import Body, Frame   # noqa: E402
+from physkel.dynamics.online import OnlineSettings, Pipeline   # noqa: E402
+from physkel.dynamics.urdf import to_urdf   # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CLIP = REPO.parent / "shared/data/mocap/cmu/cmu_daz_jaanga/13_14.bvh"

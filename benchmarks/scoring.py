@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from benchmarks.corrupt import CLEAN, KIND_NAMES, Corruption
-from dynamics.layouts import KINECT_V2, Layout
+from physkel.dynamics.layouts import KINECT_V2, Layout
 
 IGNORED = -1                        # kind of a frame-joint left out of every score
 EVENT_SLACK = 2

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])   # this folder would shadow the packages
+sys.path[0] = str(Path(__file__).resolve().parents[1])   # the checkout, for the benchmarks.* helpers
 
-from drivers.files import read_recording   # noqa: E402
-from dynamics.offline import Settings, correct_recording   # noqa: E402
+from physkel.drivers.files import read_recording   # noqa: E402
+from physkel.dynamics.offline import Settings, correct_recording   # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 WALKS = ["cmu_daz_jaanga/05_01", "cmu_daz_jaanga/07_03", "cmu_daz_jaanga/07_06", "cmu_daz_jaanga/08_08",

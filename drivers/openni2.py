@@ -25,8 +25,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from drivers.frames import INFERRED, NOT_TRACKED, TRACKED, Body, Frame
-from dynamics.gravity import G
+from physkel.dynamics.frames import INFERRED, NOT_TRACKED, TRACKED, Body, Frame
+from physkel.dynamics.gravity import G
 
 ENV_OPENNI2_LIB = "PHYSKEL_OPENNI2_LIB"
 ENV_NITE2_DIR = "PHYSKEL_NITE2_DIR"

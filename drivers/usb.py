@@ -104,7 +104,7 @@ _K4W_MOTOR = ("its tilt motor and accelerometer sit behind the audio device 045e
 SUPPORTED: tuple[Sensor, ...] = (
     Sensor("Kinect v1 camera", MICROSOFT, 0x02AE, "camera", _OPENNI2_FREENECT,
            ("openni2", "freenect-openni2", "nite2"), _NOT_PS1080),
-    Sensor("Kinect v1 motor", MICROSOFT, 0x02B0, "motor", "drivers.usb.KinectMotor (pyusb)", (),
+    Sensor("Kinect v1 motor", MICROSOFT, 0x02B0, "motor", "physkel.drivers.usb.KinectMotor (pyusb)", (),
            "accelerometer (gravity in the camera frame), tilt motor, LED; needs write access to the device "
            "(a udev rule: Debian's libopenni2-0 and libfreenect0.5 ship one)"),
     Sensor("Kinect v1 audio", MICROSOFT, 0x02AD, "audio", None, (), "microphone array: physkel does not use it"),

@@ -8,12 +8,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.frames import (HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, REPAIRED, VALID, CorrectedBody,
+from physkel.dynamics.frames import (HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, REPAIRED, VALID, CorrectedBody,
                             CorrectedFrame, Recording)
 
-from . import anthropometry as anthro
 from . import gravity as grav
 from .api import forward_kinematics_batch, rnea_batch
+from .calibration import DEFAULT_MASS, estimated_height
 from .derivatives import estimate
 from .detector import Detection, detect_offline, stretched, torque_norms
 from .ik import IK
@@ -22,7 +22,6 @@ from .model import Data, Model, body_model, measured_bone_lengths
 from .repair import direction_fill, hermite_fill, runs
 from .swaps import leg_pairs, unswap_recording
 
-DEFAULT_MASS = 70.0   # kg, when neither the config nor the user says (an adult's typical mass)
 SWAP_RATIO = 0.5      # legs are exchanged back when that fits the previous frame this much better
 
 
@@ -85,24 +84,6 @@ def tracks(rec: Recording) -> list[Track]:
 
 def usable(track: Track) -> np.ndarray:
     return np.isfinite(track.positions).all(axis=2) & (track.state != NOT_TRACKED)
-
-
-LEG = {"kinect_v2": ("Knee", "Ankle"), "kinect_v1": ("Knee", "Ankle"), "nite2": ("Knee", "Foot")}
-
-
-def estimated_height(layout: Layout, lengths: np.ndarray) -> float:
-    """Stature from the measured thigh and shank (the long bones every sensor places most consistently)
-    over their stature fractions in the template; 1.70 m if the legs were never seen."""
-    template = anthro.TEMPLATES[layout.name]
-    measured = unit = 0.0
-    for name in layout.names:
-        if any(name.replace(side, "") in LEG[layout.name] for side in ("Left", "Right")):
-            k = layout.index(name)
-            if np.isfinite(lengths[k]):
-                parent = layout.names[layout.parents[k]]
-                measured += lengths[k]
-                unit += float(np.linalg.norm(np.subtract(template[name], template[parent])))
-    return float(np.clip(measured / unit, 1.0, 2.4)) if unit > 0 else 1.70
 
 
 def calibrate(layout: Layout, track: Track, settings: Settings) -> Model:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.frames import (HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, VALID, Body, CorrectedBody,
+from physkel.dynamics.frames import (HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, VALID, Body, CorrectedBody,
                             CorrectedFrame, Frame, Recording)
 
 from . import gravity as grav
@@ -18,7 +18,7 @@ from .detector import depth, subtree_mask
 from .ik import plan
 from .layouts import Layout, get_layout
 from .model import Data, body_model, measured_bone_lengths
-from .offline import DEFAULT_MASS, estimated_height
+from .calibration import DEFAULT_MASS, estimated_height
 from .swaps import leg_pairs
 
 log = logging.getLogger("physkel.pipeline")

@@ -21,7 +21,7 @@ from .swaps import unswap
 configure()
 
 FOLLOW, SIM, BLEND = 0, 1, 2
-# output states (drivers.frames)
+# output states (dynamics.frames)
 VALID, INFERRED_VALID, REPAIRED, HELD = 0, 1, 2, 3
 # indices into the float settings vector `cfg`
 C_ALPHA, C_WINDOW, C_MIN_WINDOW, C_DAMPING, C_TORQUE_DECAY, C_HORIZON, C_BLEND, C_ACCEPT, C_ACCEPT_RATE, \

@@ -9,8 +9,8 @@ from pathlib import Path
 
 
 def _model(args: argparse.Namespace) -> int:
-    from dynamics import body_model
-    from dynamics.urdf import to_urdf
+    from physkel.dynamics import body_model
+    from physkel.dynamics.urdf import to_urdf
 
     model = body_model(args.layout, args.height, args.mass, sex=args.sex, inertia=args.inertia)
     text = to_urdf(model)
@@ -37,7 +37,7 @@ OVERRIDES = {"height": ("body", "height"), "mass": ("body", "mass"), "alpha": ("
 def _config(args: argparse.Namespace, service: bool = False) -> dict:
     """Configuration: file, then (for long-running commands, which also set up logging) the PHYSKEL_*
     environment, then the command's options."""
-    from service.config import load
+    from physkel.service.config import load
 
     overrides: dict = {}
     for option, (section, key) in OVERRIDES.items():
@@ -46,7 +46,7 @@ def _config(args: argparse.Namespace, service: bool = False) -> dict:
             overrides.setdefault(section, {})[key] = value
     config = load(args.config, overrides, environ=os.environ if service else None)
     if service:
-        from service.logs import setup
+        from physkel.service.logs import setup
 
         setup(config["logging"]["level"], config["logging"]["format"])
     return config
@@ -54,16 +54,16 @@ def _config(args: argparse.Namespace, service: bool = False) -> dict:
 
 def read_input(path: str):
     """Any recording we read: the project's own (re-processed from `raw`) or a sensor/mocap format."""
-    from drivers.files import read_recording
-    from drivers.recording import is_physkel_recording, to_input_recording
+    from physkel.drivers.files import read_recording
+    from physkel.service.recording import is_physkel_recording, to_input_recording
 
     return to_input_recording(path) if is_physkel_recording(path) else read_recording(path)
 
 
 def _correct(args: argparse.Namespace) -> int:
-    from drivers.recording import RecordingWriter
-    from dynamics.offline import correct_recording
-    from service.config import settings
+    from physkel.service.recording import RecordingWriter
+    from physkel.dynamics.offline import correct_recording
+    from physkel.service.config import settings
 
     config = _config(args)
     t0 = time.perf_counter()
@@ -71,8 +71,8 @@ def _correct(args: argparse.Namespace) -> int:
     t1 = time.perf_counter()
     _progress(f"read {len(rec.frames)} frames ({rec.layout}) from {args.input} in {t1 - t0:.2f} s")
     if args.mode == "online":
-        from dynamics.online import Pipeline
-        from service.config import online_settings
+        from physkel.dynamics.online import Pipeline
+        from physkel.service.config import online_settings
 
         frames = Pipeline(online_settings(config), rec.layout, rec.sensor).run(rec)
         repaired = sum(int((b.state == 2).sum()) for f in frames for b in f.bodies)
@@ -95,8 +95,8 @@ def _correct(args: argparse.Namespace) -> int:
 
 
 def _analyze(args: argparse.Namespace) -> int:
-    from service.config import settings
-    from service.report import write_report
+    from physkel.service.config import settings
+    from physkel.service.report import write_report
 
     config = _config(args)
     rec = read_input(args.input)
@@ -109,7 +109,7 @@ SAMPLE = Path(__file__).resolve().parent / "samples" / "Ges01_wavehand.csv"
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from service.daemon import Daemon
+    from physkel.service.daemon import Daemon
 
     return Daemon(_config(args, service=True)).run()
 
@@ -120,20 +120,20 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from service.record import record
+    from physkel.service.record import record
 
     return record(_config(args, service=True), args.output, args.key, args.duration)
 
 
 def _watch(args: argparse.Namespace) -> int:
-    from service.watch import watch
+    from physkel.service.watch import watch
 
     return watch(_config(args, service=True), args.key, args.duration)
 
 
 def describe_sensors() -> list[str]:
     """One line per supported sensor on the USB bus (what opens it, what is missing), then OpenNI2's view."""
-    from drivers import usb as usb_driver
+    from physkel.drivers import usb as usb_driver
 
     found = usb_driver.scan()
     lines = [f"{f.name} {f.vendor:04x}:{f.product:04x} ({f.role}) on bus {f.bus} port "
@@ -143,7 +143,7 @@ def describe_sensors() -> list[str]:
     if not found:
         lines.append("no supported sensor on the USB bus" + (f" ({found.note})" if found.note else ""))
     try:
-        from drivers import openni2
+        from physkel.drivers import openni2
 
         with openni2.OpenNI2() as ni:
             devices = ni.devices()
@@ -159,7 +159,7 @@ def _devices(args: argparse.Namespace) -> int:
 
 
 def _motor(args: argparse.Namespace) -> int:
-    from drivers.usb import KinectMotor
+    from physkel.drivers.usb import KinectMotor
 
     with KinectMotor() as motor:
         if args.command == "tilt":
@@ -235,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("degrees", type=float)
     p.set_defaults(run=_motor)
     p = sub.add_parser("led", help="set a Kinect v1's LED")
-    p.add_argument("name", choices=list(__import__("drivers.usb", fromlist=["LEDS"]).LEDS))
+    p.add_argument("name", choices=list(__import__("physkel.drivers.usb", fromlist=["LEDS"]).LEDS))
     p.set_defaults(run=_motor)
 
     p = sub.add_parser("watch", help="live terminal view of the sensors being served")

@@ -171,7 +171,7 @@ def load(path: str | Path | None = None, overrides: dict | None = None, environ=
 
 def settings(config: dict):
     """The offline/online correction Settings a configuration asks for."""
-    from dynamics.offline import Settings
+    from physkel.dynamics.offline import Settings
 
     body, g = config["body"], config["gravity"]["vector"]
     return Settings(alpha=config["detector"]["alpha"],
@@ -182,7 +182,7 @@ def settings(config: dict):
 
 def online_settings(config: dict):
     """The online pipeline's settings a configuration asks for."""
-    from dynamics.online import OnlineSettings
+    from physkel.dynamics.online import OnlineSettings
 
     body, g = config["body"], config["gravity"]["vector"]
     rc = config["repair"]

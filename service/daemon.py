@@ -14,12 +14,12 @@ from collections import deque
 import msgpack
 import numpy as np
 
-from drivers.frames import CorrectedFrame
-from drivers.replay import Replay
-from dynamics.online import Pipeline, warm_up
-from service import transport
-from service.config import online_settings
-from service.protocol import ProtocolError, encode_frame
+from physkel.dynamics.frames import CorrectedFrame
+from physkel.service.replay import Replay
+from physkel.dynamics.online import Pipeline, warm_up
+from physkel.service import transport
+from physkel.service.config import online_settings
+from physkel.service.protocol import ProtocolError, encode_frame
 
 log = logging.getLogger("physkel.serve")
 JOIN_TIMEOUT = 0.5    # s to wait for the sensor thread at shutdown (a wedged driver must not hold us)
@@ -30,19 +30,19 @@ def open_source(spec: str):
     """The driver for a source spec: replay:PATH, openni2:[URI] (OpenNI2 + NiTE2 skeletons), or auto (the
     first usable live sensor; if none, say which were found and why each cannot be used)."""
     if spec.startswith("replay:"):
-        from drivers.replay import parse
+        from physkel.service.replay import parse
 
         return Replay(parse(spec))
     if spec.startswith("openni2:"):
-        from drivers.openni2 import NiteSource
+        from physkel.drivers.openni2 import NiteSource
 
         return NiteSource(spec[len("openni2:"):] or None)
     if spec == "auto":
-        from drivers import usb
+        from physkel.drivers import usb
 
         found = usb.scan()
         if any(f.openable for f in found):
-            from drivers.openni2 import NiteSource
+            from physkel.drivers.openni2 import NiteSource
 
             source = NiteSource()
             if any(f.product == 0x02B0 for f in found):    # a Kinect v1: its accelerometer knows gravity

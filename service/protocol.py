@@ -16,8 +16,8 @@ from typing import Any, Sequence
 import msgpack
 import numpy as np
 
-from drivers.frames import HELD, TRACKED, CorrectedBody, CorrectedFrame
-from dynamics.layouts import LAYOUTS
+from physkel.dynamics.frames import HELD, TRACKED, CorrectedBody, CorrectedFrame
+from physkel.dynamics.layouts import LAYOUTS
 
 VERSION = 1
 RECORDING_KIND = "physkel-recording"
@@ -32,7 +32,7 @@ def encode_frame(frame: CorrectedFrame, tracks: Sequence[np.ndarray | None] | No
                  validated: bool = False, wall: float | None = None) -> bytes:
     """One protocol-v1 message for `frame`. `tracks`, if given, holds per body the sensor's own tracking
     state (J,) uint8 (NOT_TRACKED / INFERRED / TRACKED) or None, sent as the optional `track` key so a
-    recording can be re-processed exactly (drivers.recording.to_input_recording). `validated` skips the
+    recording can be re-processed exactly (service.recording.to_input_recording). `validated` skips the
     per-array value checks (finite joints and torques, state codes) for callers that checked whole
     recordings at once; shapes are always checked. `wall`, if given, is sent as the optional `wall` key:
     the Unix time at which the sensor frame reached the daemon (for latency measurement by clients)."""

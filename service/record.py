@@ -10,8 +10,8 @@ import time
 
 import msgpack
 
-from drivers.recording import RecordingWriter
-from service import transport
+from physkel.service.recording import RecordingWriter
+from physkel.service import transport
 
 log = logging.getLogger("physkel.record")
 

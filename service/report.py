@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.frames import Recording
-from dynamics.offline import Settings, TrackResult, correct_recording
-from dynamics.repair import runs
+from physkel.dynamics.frames import Recording
+from physkel.dynamics.offline import Settings, TrackResult, correct_recording
+from physkel.dynamics.repair import runs
 
 MIN_FRAMES = 10     # shorter tracks are not reported
 MAX_PANELS = 8      # torque panels per body, besides the worst joint's

@@ -10,7 +10,7 @@ import time
 import msgpack
 import numpy as np
 
-from service import transport
+from physkel.service import transport
 
 
 def watch(config: dict, prefix: str, duration: float | None) -> int:

@@ -42,7 +42,7 @@ def session(mode="peer", listen=(), connect=()) -> zenoh.Session:
 @contextmanager
 def physkel(*args, env=None):
     """A physkel subprocess (stdout/stderr kept), SIGKILLed at the end if still running."""
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", *map(str, args)], cwd=REPO,
+    proc = subprocess.Popen([sys.executable, "-m", "physkel", *map(str, args)], cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PHYSKEL_LOGGING_FORMAT": "json", **(env or {})})
     try:

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-import dynamics
+from physkel import dynamics
 
 G = np.array([0.0, -9.81, 0.0])
 

@@ -7,15 +7,15 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from drivers.files import read_recording
-from drivers.recording import read_physkel_recording
+from physkel.drivers.files import read_recording
+from physkel.service.recording import read_physkel_recording
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / "tests/fixtures/labanotation/Ges03_drawlines_cut.csv"
 
 
 def physkel(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "service.cli", *map(str, args)], cwd=REPO,
+    proc = subprocess.run([sys.executable, "-m", "physkel", *map(str, args)], cwd=REPO,
                           capture_output=True, text=True, timeout=300)
     if check:
         assert proc.returncode == 0, proc.stderr

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from service.config import DEFAULTS, ConfigError, load
+from physkel.service.config import DEFAULTS, ConfigError, load
 
 REPO = Path(__file__).resolve().parents[1]
 

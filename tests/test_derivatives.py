@@ -1,8 +1,8 @@
 """Velocity and acceleration estimates from q histories with real (uneven, duplicated) timestamps."""
 import numpy as np
 
-import dynamics
-from dynamics.derivatives import estimate
+from physkel import dynamics
+from physkel.dynamics.derivatives import estimate
 
 
 def rot(q):

@@ -3,9 +3,9 @@ flagged, which sub-tree gets the blame, how close the repair comes to the truth.
 import numpy as np
 import pytest
 
-from drivers.files import read_recording
-from dynamics.offline import Settings, correct_recording
-from dynamics.repair import hermite_fill, runs
+from physkel.drivers.files import read_recording
+from physkel.dynamics.offline import Settings, correct_recording
+from physkel.dynamics.repair import hermite_fill, runs
 
 from conftest import SHARED_DATA
 
@@ -18,7 +18,7 @@ def test_runs():
 
 
 def test_hermite_fill_is_exact_on_lines_and_close_on_smooth_curves():
-    import dynamics
+    from physkel import dynamics
     model = dynamics.body_model("nite2", 1.7, 60.0)
     t = np.arange(60) / 30.0
     Q = np.tile(model.neutral(), (60, 1))
@@ -51,7 +51,7 @@ def glitched_walk(joint, frames, offset):
 
 
 def rec_layout(rec):
-    from dynamics.layouts import get_layout
+    from physkel.dynamics.layouts import get_layout
     return get_layout(rec.layout)
 
 

@@ -3,8 +3,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-import dynamics
-from dynamics.urdf import to_urdf
+from physkel import dynamics
+from physkel.dynamics.urdf import to_urdf
 
 from conftest import BODY_SIZES
 

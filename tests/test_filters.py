@@ -8,8 +8,8 @@ import pytest
 
 from benchmarks.corrupt import (GAP, OCCLUSION, SPIKE, SWAP, ar1_jitter, breathe, corrupt, limbs)
 from benchmarks.filters import HOLT_PRESETS, HoltParams, holt, one_euro, smoothing_factor
-from drivers.frames import INFERRED, TRACKED
-from dynamics.layouts import KINECT_V2
+from physkel.dynamics.frames import INFERRED, TRACKED
+from physkel.dynamics.layouts import KINECT_V2
 
 
 def along_x(values, joints: int = 1) -> np.ndarray:

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-import dynamics
-from dynamics import anthropometry as anthro
-from dynamics.ik import IK
-from dynamics.layouts import LAYOUTS
+from physkel import dynamics
+from physkel.dynamics import anthropometry as anthro
+from physkel.dynamics.ik import IK
+from physkel.dynamics.layouts import LAYOUTS
 
 from conftest import SHARED_DATA
 
@@ -89,8 +89,8 @@ ORDINARY = {"05_01", "07_03", "07_06", "08_08", "16_15", "16_31", "10_02", "01_0
 
 @pytest.mark.parametrize("path", CMU, ids=[f"{p.parent.name}/{p.name}" for p in CMU])
 def test_cmu_mocap_round_trip_and_continuity(path):
-    from drivers.files import read_recording
-    from dynamics.offline import Settings, calibrate, tracks, usable
+    from physkel.drivers.files import read_recording
+    from physkel.dynamics.offline import Settings, calibrate, tracks, usable
 
     rec = read_recording(path)
     track = tracks(rec)[0]

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-import dynamics
-from dynamics import anthropometry as anthro
-from dynamics.layouts import LAYOUTS
+from physkel import dynamics
+from physkel.dynamics import anthropometry as anthro
+from physkel.dynamics.layouts import LAYOUTS
 
 
 def test_layout_sizes_and_sdk_order():

@@ -4,9 +4,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers.files import read_recording
-from drivers.frames import Body, Frame, Recording
-from dynamics.online import OnlineSettings, Pipeline
+from physkel.drivers.files import read_recording
+from physkel.dynamics.frames import Body, Frame, Recording
+from physkel.dynamics.online import OnlineSettings, Pipeline
 
 from conftest import SHARED_DATA
 

@@ -1,4 +1,4 @@
-"""drivers.openni2 against the real libOpenNI2 (Debian's libopenni2-0 + libopenni2-dev): enumeration, the
+"""physkel.drivers.openni2 against the real libOpenNI2 (Debian's libopenni2-0 + libopenni2-dev): enumeration, the
 Dummy device's depth, ONI recording, the cropping fix and OniFile playback; plus the NiTE 2 parts that
 need no NiTE (its absence, its structures, the frames() loop on a stand-in library).
 
@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers import openni2 as oni
-from drivers.frames import INFERRED, NOT_TRACKED, TRACKED
-from dynamics.gravity import G
-from dynamics.layouts import NITE2
+from physkel.drivers import openni2 as oni
+from physkel.dynamics.frames import INFERRED, NOT_TRACKED, TRACKED
+from physkel.dynamics.gravity import G
+from physkel.dynamics.layouts import NITE2
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -3,8 +3,8 @@ matches de Leva's table and the published whole-body centre of mass."""
 import numpy as np
 import pytest
 
-import dynamics
-from dynamics import anthropometry as anthro
+from physkel import dynamics
+from physkel.dynamics import anthropometry as anthro
 
 from conftest import BODY_SIZES
 

@@ -12,9 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from drivers.frames import CorrectedBody, CorrectedFrame
-from dynamics.layouts import LAYOUTS
-from service.protocol import (UINT64_MAX, ProtocolError, decode_frame, decode_header, encode_frame, encode_header,
+from physkel.dynamics.frames import CorrectedBody, CorrectedFrame
+from physkel.dynamics.layouts import LAYOUTS
+from physkel.service.protocol import (UINT64_MAX, ProtocolError, decode_frame, decode_header, encode_frame, encode_header,
                               parse_frame)
 
 

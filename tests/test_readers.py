@@ -3,16 +3,15 @@ committed fixtures: counts, timestamps, units, axes, joint order, and one-line e
 from __future__ import annotations
 
 import re
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from drivers.files import RecordingError, detect_format, read_bvh, read_recording
-from drivers.files.bvh import CMU_UNIT
-from drivers.frames import INFERRED, NOT_TRACKED, TRACKED
-from dynamics.layouts import get_layout
+from physkel.drivers.files import RecordingError, detect_format, read_bvh, read_recording
+from physkel.drivers.files.bvh import CMU_UNIT
+from physkel.dynamics.frames import INFERRED, NOT_TRACKED, TRACKED
+from physkel.dynamics.layouts import get_layout
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
@@ -191,15 +190,14 @@ def test_ntu_wrong_counts(tmp_path):
         write(tmp_path, "s.skeleton", lines))
 
 
-def test_ntu_speed(tmp_path):
-    """An hour at 30 fps must read at >= 20,000 frames/s; a 10,800-frame file made of real frames here."""
+def test_ntu_long_file(tmp_path):
+    """An hour at 30 fps (10,800 frames made of a real frame) reads whole; its speed is benchmarks/readers.py's."""
     lines = ntu_lines()
     per_frame = lines[1:1 + 2 + 1 + 25]
     path = write(tmp_path, "long.skeleton", ["10800"] + per_frame * 10800 + [""])
-    read_recording(path)  # warm the page cache and the compiled scanner
-    start = time.perf_counter()
     rec = read_recording(path)
-    assert len(rec.frames) / (time.perf_counter() - start) >= 20_000
+    assert len(rec.frames) == 10800
+    assert np.array_equal(rec.frames[-1].bodies[0].positions, rec.frames[0].bodies[0].positions)
 
 
 # --- LabanotationSuite -------------------------------------------------------------------------------------

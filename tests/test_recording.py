@@ -7,10 +7,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from drivers.frames import INFERRED, NOT_TRACKED, TRACKED, CorrectedBody, CorrectedFrame
-from drivers.recording import (RecordingFormatError, RecordingWriter, is_physkel_recording, iter_physkel_recording,
+from physkel.dynamics.frames import INFERRED, NOT_TRACKED, TRACKED, CorrectedBody, CorrectedFrame
+from physkel.service.recording import (RecordingFormatError, RecordingWriter, is_physkel_recording, iter_physkel_recording,
                                read_physkel_recording, to_input_recording)
-from service.protocol import encode_frame, encode_header
+from physkel.service.protocol import encode_frame, encode_header
 from test_protocol import assert_same, make_frame
 
 CONFIG = {"alpha": 3.0, "model": {"height": 1.75, "mass": 70.0}}

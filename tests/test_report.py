@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.files import read_recording
-from dynamics.offline import Settings, correct_recording
-from service.report import write_report
+from physkel.drivers.files import read_recording
+from physkel.dynamics.offline import Settings, correct_recording
+from physkel.service.report import write_report
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 TWO_PEOPLE = SHARED_DATA / "kinect_v2" / "ntu" / "S017C003P020R002A058.skeleton"

@@ -6,9 +6,9 @@ import threading
 import time
 
 
-import service.daemon as daemon
-from drivers.files import read_recording
-from service.config import load
+import physkel.service.daemon as daemon
+from physkel.drivers.files import read_recording
+from physkel.service.config import load
 
 from service_helpers import FIXTURE, Collector, endpoint, free_port, session
 

@@ -6,9 +6,9 @@ import time
 import msgpack
 import numpy as np
 
-from drivers.files import read_recording
-from drivers.recording import read_physkel_recording
-from service.protocol import decode_frame
+from physkel.drivers.files import read_recording
+from physkel.service.recording import read_physkel_recording
+from physkel.service.protocol import decode_frame
 
 from service_helpers import FIXTURE, Collector, endpoint, free_port, physkel, session, terminate, wait_alive
 

@@ -1,4 +1,4 @@
-"""drivers.usb against a fake pyusb backend: no USB device can be emulated here, so FakeBackend plays the
+"""physkel.drivers.usb against a fake pyusb backend: no USB device can be emulated here, so FakeBackend plays the
 bus (descriptors through pyusb's own Device / Configuration / Interface objects) and FakeMotor the Kinect v1
 motor device 045e:02b0 byte for byte: the 10-byte state answer to 0xC0 0x32 built from a settable
 accelerometer, tilt and status, the tilt (0x40 0x31) and LED (0x40 0x06) writes recorded, a stall for
@@ -20,7 +20,7 @@ import usb.backend.openusb
 import usb.core
 import usb.util
 
-from drivers import usb as kusb
+from physkel.drivers import usb as kusb
 
 
 class FakeDevice:

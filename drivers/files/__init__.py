@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from drivers.frames import Recording
+from physkel.dynamics.frames import Recording
 
 from .bvh import read_bvh
 from .labanotation import read_labanotation

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.frames import NOT_TRACKED, Body, Frame, Recording
+from physkel.dynamics.frames import NOT_TRACKED, Body, Frame, Recording
 
 
 def invalid_state(raw: np.ndarray) -> int:

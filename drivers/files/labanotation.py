@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from drivers.frames import Recording
+from physkel.dynamics.frames import Recording
 
 from .assemble import invalid_state, recording
 from .scan import Text

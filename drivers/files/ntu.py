@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.frames import NOT_TRACKED, Body, Frame, Recording
+from physkel.dynamics.frames import NOT_TRACKED, Body, Frame, Recording
 
 from .assemble import invalid_state
 from .scan import RecordingError, Text

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.frames import NOT_TRACKED, TRACKED, Recording
-from dynamics.layouts import KINECT_V1
+from physkel.dynamics.frames import NOT_TRACKED, TRACKED, Recording
+from physkel.dynamics.layouts import KINECT_V1
 
 from .assemble import recording
 from .scan import RecordingError, Text

@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
-from dynamics.numba_cache import configure
+from physkel.dynamics.numba_cache import configure
 
 configure()
 

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import parse_qs
 
-from drivers.frames import CorrectedFrame, Frame
-from drivers.recording import is_physkel_recording, read_physkel_recording
+from physkel.dynamics.frames import CorrectedFrame, Frame
+from physkel.service.recording import is_physkel_recording, read_physkel_recording
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ class Replay:
             header, self._frames = read_physkel_recording(spec.path)
             self.layout, self.sensor = header["layout"], header["sensor"]
         else:
-            from drivers.files import read_recording
+            from physkel.drivers.files import read_recording
 
             rec = read_recording(spec.path)
             self.layout, self.sensor, self._frames = rec.layout, rec.sensor, rec.frames

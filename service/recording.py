@@ -16,8 +16,8 @@ from typing import Any, Iterator, Sequence
 import msgpack
 import numpy as np
 
-from drivers.frames import INFERRED, NOT_TRACKED, TRACKED, Body, CorrectedFrame, Frame, Recording
-from service.protocol import RECORDING_KIND, ProtocolError, describe, encode_frame, encode_header, parse_frame, parse_header
+from physkel.dynamics.frames import INFERRED, NOT_TRACKED, TRACKED, Body, CorrectedFrame, Frame, Recording
+from physkel.service.protocol import RECORDING_KIND, ProtocolError, describe, encode_frame, encode_header, parse_frame, parse_header
 
 # First bytes of a msgpack map: fixmap, map16, map32. A cut frame starts with one of them; garbage need not.
 _MAP_STARTS = {*range(0x80, 0x90), 0xDE, 0xDF}
