@@ -20,7 +20,7 @@ sys.path[0] = str(Path(__file__).resolve().parents[1])   # the checkout, for the
 import pinocchio as pin   # noqa: E402
 
 from physkel.drivers.files import read_recording   # noqa: E402
-from physkel.dynamics.frames import Body, Frame   # noqa: E402
+from physkel.dynamics.frames import REPAIRED, Body, Frame   # noqa: E402
 from physkel.dynamics.online import OnlineSettings, Pipeline   # noqa: E402
 from physkel.dynamics.urdf import to_urdf   # noqa: E402
 
@@ -72,7 +72,7 @@ def main() -> None:
         t0 = time.perf_counter()
         out = [pipe.step(f) for f in frames[60:]]
         elapsed = (time.perf_counter() - t0) / (len(frames) - 60)
-        return elapsed, float(np.mean([(b.state == 2).mean() for f in out for b in f.bodies]))
+        return elapsed, float(np.mean([(b.state == REPAIRED).mean() for f in out for b in f.bodies]))
 
     run(one[:200])                      # compile / load kernels
     per_frame_1, repaired = min((run(one) for _ in range(args.repeat)), key=lambda x: x[0])

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from physkel.dynamics.frames import (HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, VALID, Body, CorrectedBody,
-                            CorrectedFrame, Frame, Recording)
+from .frames import (HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, TRACKED, VALID, Body, CorrectedBody, CorrectedFrame,
+                     Frame, Recording)
 
 from . import gravity as grav
 from . import kernels
@@ -18,6 +18,7 @@ from .detector import depth, subtree_mask
 from .ik import plan
 from .layouts import Layout, get_layout
 from .model import Data, body_model, measured_bone_lengths
+from .online_state import BodyKernel, allocate
 from .calibration import DEFAULT_MASS, estimated_height
 from .swaps import leg_pairs
 
@@ -81,7 +82,7 @@ class BodyState:
         self.calib_S: list[np.ndarray] = []
         self.last_seen = -np.inf
         self.last_good = np.zeros((layout.n_joints, 3))   # hold-last for joints missing while calibrating
-        self.kernel: K.BodyKernel | None = None
+        self.kernel: BodyKernel | None = None
         self.model = None
 
     def _build(self, sensor_gravity: np.ndarray | None) -> None:
@@ -96,45 +97,31 @@ class BodyState:
         else:
             gravity = grav.estimate(lay, P)[0]
         self.gravity = gravity
-        lengths = measured_bone_lengths(lay, P, S == 2, min_frames=3)
+        lengths = measured_bone_lengths(lay, P, S == TRACKED, min_frames=3)
         height = s.height or estimated_height(lay, lengths)
         model = body_model(lay, height, s.mass or DEFAULT_MASS, sex=s.sex, inertia=s.inertia, bone_lengths=lengths)
         self.model = model
-        J, nq, nv, nb = lay.n_joints, model.nq, model.nv, model.nb
+        J = lay.n_joints
         p = plan(model)
-        d = Data(model)
         modelled = np.array(lay.modelled)
-        swap_pairs = leg_pairs(lay)
-        self.q_out = model.neutral()
-        self.joints = np.zeros((J, 3))
-        self.out_state = np.zeros(J, np.uint8)
-        self.out_torque = np.zeros(J)
-        self.counters = np.zeros(2, np.int64)
         offsets = np.zeros((J, 3))
         for k in np.flatnonzero(~modelled):   # unmodelled joints start at their measured offset
             par = lay.parents[k]
             seen = np.isfinite(P[:, k]).all(axis=1) & np.isfinite(P[:, par]).all(axis=1)
             if seen.any():
                 offsets[k] = np.median(P[seen, k] - P[seen, par], axis=0)
-        W = WINDOW_CAPACITY
-        arrays = (
-            model.parent, model.axis, model.E_tree, model.r_tree, model.I, model.joint_body, model.joint_offset,
-            p.bone_joint, p.bone_parent, p.parent_frame, p.a1, p.a2, p.d0, p.pelvis,
-            np.array(lay.parents, dtype=np.int64), subtree_mask(lay), depth(lay), modelled, swap_pairs,
-            s.vector(), np.asarray(gravity, dtype=np.float64), self._floors(model, d),
-            np.zeros(3), np.zeros((3, nq)), np.zeros((2, nv)), np.zeros(2), np.zeros(nq), np.zeros(nv),
-            np.zeros(nv), np.zeros(J, np.bool_), np.zeros(J, np.bool_), np.zeros((J, 3)),
-            np.zeros((J, W)), np.zeros((J, W)), np.zeros((J, W)), np.zeros(J, np.int64), np.zeros(J, np.int64),
-            np.zeros((J, 4)),
-            np.zeros(J, np.int64), np.zeros(J), np.zeros(J), np.zeros(J, np.int64), model.neutral(), np.zeros(nv),
-            np.zeros(nv), np.zeros(nv), np.zeros(nq), np.zeros(nq), np.zeros(nq, np.bool_),
-            self.q_out, self.joints, np.zeros((J, 3)), offsets, self.counters,
-            d.E, d.r, d.v, d.a, d.f, d.c, d.IA, d.pA, d.U, d.d, d.u, d.T, d.h, d.tau, np.zeros(nv), d.qdd, d.oR,
-            d.op, np.zeros((len(p.bone_joint) + 1, 3, 3)), np.zeros((J, 3)), np.zeros((3, 3, 3)), np.zeros(3),
-            np.zeros(nb, np.bool_), np.zeros(J, np.bool_), np.zeros(J, np.bool_), np.zeros(J, np.bool_),
-            np.zeros(J, np.bool_), np.zeros(J, np.bool_), np.zeros(J, np.bool_), np.zeros(4 * J),
-        )
-        self.kernel = K.BodyKernel(*arrays)
+        swap_pairs = leg_pairs(lay)
+        sizes = dict(J=J, nq=model.nq, nv=model.nv, nb=model.nb, bones=len(p.bone_joint), pelvis=len(p.pelvis),
+                     pairs=len(swap_pairs), window=WINDOW_CAPACITY, cfg=K.N_CFG)
+        self.kernel, arrays = allocate(
+            sizes, parent=model.parent, axis=model.axis, E_tree=model.E_tree, r_tree=model.r_tree, I=model.I,
+            joint_body=model.joint_body, joint_offset=model.joint_offset, bone_joint=p.bone_joint,
+            bone_parent=p.bone_parent, parent_frame=p.parent_frame, a1=p.a1, a2=p.a2, d0=p.d0, pelvis=p.pelvis,
+            lparent=np.array(lay.parents, dtype=np.int64), subtree=subtree_mask(lay), depth=depth(lay),
+            modelled=modelled, swap_pairs=swap_pairs, cfg=s.vector(), g=np.asarray(gravity, dtype=np.float64),
+            floor=self._floors(model, Data(model)), q_sim=model.neutral(), q_out=model.neutral(), offsets=offsets)
+        self.joints, self.out_state, self.out_torque = (arrays["joints_out"], arrays["state_out"],
+                                                        arrays["torque_out"])
 
     def _floors(self, model, data) -> np.ndarray:
         """Lowest thresholds (2J,): torque, torque_floor times the static load of each bone (g times the
@@ -181,7 +168,7 @@ class BodyState:
             if len(self.calib_P) >= self.settings.calibration:
                 self._build(sensor_gravity)
             return self._passthrough(P, S)
-        K.step_body(self.kernel, P, S, float(t), self.out_state, self.out_torque)
+        K.step(self.kernel, P, S, float(t))
         return self.joints, self.out_state, self.out_torque
 
 
@@ -242,7 +229,7 @@ def warm_up(layout: str = "kinect_v2") -> float:
     Q[:, 7:] += 0.2 * np.sin(np.arange(40) / 5.0)[:, None]
     P = forward_kinematics_batch(model, Data(model), Q)
     P[:, ~np.array(lay.modelled)] = P[:, [lay.parents[k] for k in np.flatnonzero(~np.array(lay.modelled))]]
-    state = np.full(lay.n_joints, 2, np.uint8)
+    state = np.full(lay.n_joints, TRACKED, np.uint8)
     pipe = Pipeline(OnlineSettings(), lay.name)
     for i, p in enumerate(P):
         pipe.step(Frame(i / 30.0, (Body(0, p + [0.0, 0.0, 2.5], state),)))

@@ -1,18 +1,20 @@
-"""The online step of one body, as one compiled kernel over its preallocated state: inverse kinematics of
-the measurement, causal derivatives, RNEA torques, the rolling-window detector and its attribution,
-the repair state machine, forward simulation of the repaired sub-trees with hybrid ABA, blending back,
-and forward kinematics of what is published. Frame t is final when frame t arrives.
+"""The online step of one body, compiled, over its preallocated state (dynamics.online_state), in named
+stages that `step` runs in order: sanitise the input, restart after a gap or a jump, measure (legs
+un-swapped, inverse kinematics, history), measured_torques (causal derivatives, RNEA), detect against the
+rolling windows, attribute the flags to the bones that caused them, learn (feed the windows, keep the
+valid state), advance_modes of the repair state machine, simulate the repaired sub-trees (hybrid ABA),
+blend back, publish (forward kinematics, states, torques). Frame t is final when frame t arrives.
 
 State per bone (mode): FOLLOW the measurement; SIM, simulated forward from the last valid state under the
 last valid torques decaying toward gravity compensation, with damping, bounded in velocity, range and
-horizon; BLEND back to the measurement once it is valid again and near the simulation.
+horizon; BLEND back to the measurement once it is valid again and near the simulation. Output states are
+dynamics.frames' VALID / INFERRED_VALID / REPAIRED / HELD.
 """
 import numpy as np
 from numba import njit
-from numba.core import types
-from numba.experimental import structref
 
 from .derivatives import MIN_STEP, _frame, _slopes
+from .frames import HELD, INFERRED, INFERRED_VALID, REPAIRED, VALID
 from .ik import ik_frame
 from .kernels import aba_hybrid, forward_kinematics, rnea
 from .numba_cache import configure
@@ -20,9 +22,8 @@ from .swaps import unswap
 
 configure()
 
-FOLLOW, SIM, BLEND = 0, 1, 2
-# output states (dynamics.frames)
-VALID, INFERRED_VALID, REPAIRED, HELD = 0, 1, 2, 3
+FOLLOW, SIM, BLEND = 0, 1, 2                # repair mode of a joint
+STEPPED, DUPLICATE, RESTARTED = 0, 1, 2     # what `step` did with a frame
 # indices into the float settings vector `cfg`
 C_ALPHA, C_WINDOW, C_MIN_WINDOW, C_DAMPING, C_TORQUE_DECAY, C_HORIZON, C_BLEND, C_ACCEPT, C_ACCEPT_RATE, \
     C_OK_FRAMES, C_V_MAX, C_SWAP_RATIO, C_MAX_GAP, C_TELEPORT, C_RANGE_MARGIN, C_STRETCH = range(16)
@@ -66,25 +67,33 @@ def _threshold(sums, count, j, k, alpha):
 
 
 @njit(cache=True)
-def step(parent, axis, E_tree, r_tree, I, joint_body, joint_offset,
-         bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis,
-         lparent, subtree, depth, modelled, swap_pairs, cfg, g, floor,
-         hist_t, hist_q, S2, H2, q_m, v_m, a_m, held, ok, P,
-         win_t, win_n, win_a, win_head, win_count, win_sums,
-         mode, sim_t0, blend_t0, ok_streak, q_sim, v_sim, tau_start, tau_last, qmin, qmax, qseen,
-         q_out, joints_out, prev_joints, offsets, counters,
-         E, r, vb, ab, fb, c, IA, pA, U, dd, u, T, h6, tau, tau2, qdd, oR, op, Rb, jp, W3, dv, simb, flag,
-         anom, cause, rep, swp, no_use, norms,
-         P_in, trk, t, out_state, out_torque):
-    """One frame of one body. counters = [frames in history, frames processed]; returns 1 if the frame
-    was a duplicate (outputs repeated), 2 if the body's motion state was restarted, else 0."""
-    J = P_in.shape[0]
-    nbones = bone_joint.shape[0]
-    root = pelvis[0]
-    alpha, window, horizon = cfg[C_ALPHA], cfg[C_WINDOW], cfg[C_HORIZON]
+def step(s, P_in, trk, t):
+    """One frame of one body (positions P_in (J, 3), the sensor's tracking states trk (J,), time t) over
+    its state s (dynamics.online_state); the result is in s.joints_out, s.state_out, s.torque_out.
+    Returns DUPLICATE if the frame repeated the last one's time (outputs unchanged), RESTARTED if the
+    body's motion state was restarted, else STEPPED."""
+    sanitise(s, P_in, trk)
+    status = restart(s, t)
+    if status == DUPLICATE:
+        return status
+    judged = measure(s, t)
+    measured_torques(s, judged)
+    if detect(s, judged):
+        attribute(s)
+    learn(s, t, judged)
+    advance_modes(s, t)
+    simulate(s, t, judged)
+    blend(s, t)
+    publish(s, trk)
+    return status
 
-    # -- input sanity: unusable joints are simply missing
-    for k in range(J):
+
+@njit(cache=True)
+def sanitise(s, P_in, trk):
+    """Unusable joints (not tracked, not finite, or beyond SANE_RANGE) are simply missing: s.ok False and
+    s.P zero there, s.P the input elsewhere."""
+    ok, P = s.ok, s.P
+    for k in range(P_in.shape[0]):
         good = trk[k] != 0
         for j in range(3):
             x = P_in[k, j]
@@ -93,35 +102,50 @@ def step(parent, axis, E_tree, r_tree, I, joint_body, joint_offset,
         for j in range(3):
             P[k, j] = P_in[k, j] if good else 0.0
 
-    status = 0
-    n_hist = counters[0]
-    if n_hist > 0:
-        dt = t - hist_t[n_hist - 1]
-        if dt < MIN_STEP:
-            return 1
-        jump = 0.0
-        if ok[root]:
-            for j in range(3):
-                jump += (P[root, j] - q_m[j]) ** 2
-        jump = np.sqrt(jump)
-        if dt > cfg[C_MAX_GAP] or jump > cfg[C_TELEPORT] or jump > MAX_ROOT_SPEED * dt or not np.isfinite(dt):
-            n_hist = 0
-            status = 2
-            for k in range(J):
-                mode[k] = FOLLOW
-    if n_hist == 0:
-        counters[0] = 0
 
-    # -- left/right leg swaps: exchange the measured legs if they fit the last published pose far better
-    for k in range(J):
+@njit(cache=True)
+def restart(s, t):
+    """DUPLICATE if t is no later than the last frame; RESTARTED (history emptied, every joint following
+    the measurement) after a gap longer than max_gap or a root jump beyond teleport or MAX_ROOT_SPEED;
+    else STEPPED."""
+    hist_t, counters, cfg = s.hist_t, s.counters, s.cfg
+    n_hist = counters[0]
+    if n_hist == 0:
+        return STEPPED
+    dt = t - hist_t[n_hist - 1]
+    if dt < MIN_STEP:
+        return DUPLICATE
+    root, P, q_m = s.pelvis[0], s.P, s.q_m
+    jump = 0.0
+    if s.ok[root]:
+        for j in range(3):
+            jump += (P[root, j] - q_m[j]) ** 2
+    jump = np.sqrt(jump)
+    if dt > cfg[C_MAX_GAP] or jump > cfg[C_TELEPORT] or jump > MAX_ROOT_SPEED * dt or not np.isfinite(dt):
+        counters[0] = 0
+        mode = s.mode
+        for k in range(mode.shape[0]):
+            mode[k] = FOLLOW
+        return RESTARTED
+    return STEPPED
+
+
+@njit(cache=True)
+def measure(s, t):
+    """The measured configuration s.q_m: legs un-swapped if they fit the last published pose far better
+    exchanged, then IK continuing the previous measured solution, appended to the three-frame history.
+    Returns whether the history is full (the frame can be judged)."""
+    counters, hist_t, hist_q, q_m, swp = s.counters, s.hist_t, s.hist_q, s.q_m, s.swp
+    P, ok = s.P, s.ok
+    n_hist = counters[0]
+    for k in range(swp.shape[0]):
         swp[k] = False
     if counters[1] > 0 and n_hist > 0:
-        unswap(P, ok, prev_joints, swap_pairs, cfg[C_SWAP_RATIO], swp)
-
-    # -- measurement: IK continuing the previous measured solution
+        unswap(P, ok, s.prev_joints, s.swap_pairs, s.cfg[C_SWAP_RATIO], swp)
+    q_out = s.q_out
     q_prev = hist_q[n_hist - 1] if n_hist > 0 else q_out
-    ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_offset, P, ok, P, no_use, q_out[:7],
-             q_prev, q_m, held, Rb, jp, W3, dv)
+    ik_frame(s.bone_joint, s.bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.pelvis, s.joint_offset, P, ok, P,
+             s.no_use, q_out[:7], q_prev, q_m, s.held, s.Rb, s.jp, s.W3, s.dv)
     if n_hist == 3:
         for i in range(2):
             hist_t[i] = hist_t[i + 1]
@@ -131,24 +155,46 @@ def step(parent, axis, E_tree, r_tree, I, joint_body, joint_offset,
     hist_q[n_hist, :] = q_m
     n_hist += 1
     counters[0] = n_hist
-    judged = n_hist == 3
+    return n_hist == 3
+
+
+@njit(cache=True)
+def measured_torques(s, judged):
+    """Causal velocity s.v_m and acceleration s.a_m of the measurement (zero until the history is full)
+    and the torques s.tau that produce them (RNEA)."""
+    v_m, a_m, H2 = s.v_m, s.a_m, s.H2
     if judged:
-        _slopes(hist_t, hist_q, S2, H2)
+        hist_q, S2 = s.hist_q, s.S2
+        _slopes(s.hist_t, hist_q, S2, H2)
         _frame(hist_q[1], S2[0], S2[1], H2[0], H2[1], v_m, a_m)
         for k in range(v_m.shape[0]):
             v_m[k] += a_m[k] * H2[1]
     else:
         v_m[:] = 0.0
         a_m[:] = 0.0
-    rnea(parent, axis, E_tree, r_tree, I, q_m, v_m, a_m, g, E, r, vb, ab, fb, h6, tau)
+    rnea(s.parent, s.axis, s.E_tree, s.r_tree, s.I, s.q_m, v_m, a_m, s.g, s.E, s.r, s.vb, s.ab, s.fb, s.h6, s.tau)
 
-    # -- detector on the measurement (rolling window of valid frames), and attribution
+
+@njit(cache=True)
+def detect(s, judged):
+    """Flags on the measurement: a joint's torque norm over its rolling window's mean + alpha std (and the
+    floor) flags it, an acceleration norm over its own threshold marks it anomalous; a joint with no data,
+    or measured far off its bone's length, is a cause by itself. Norms go to s.norms: torque [:J],
+    acceleration [J:2J], and both as the window will take them [2J:]. Returns whether anything was
+    flagged."""
+    tau, a_m, norm_n = s.tau, s.a_m, s.norms
+    bone_joint, bone_parent, modelled, held = s.bone_joint, s.bone_parent, s.modelled, s.held
+    anom, cause, rep, flag = s.anom, s.cause, s.rep, s.flag
+    win_sums, win_count, floor, cfg = s.win_sums, s.win_count, s.floor, s.cfg
+    J = modelled.shape[0]
+    nbones = bone_joint.shape[0]
+    root = s.pelvis[0]
+    alpha = cfg[C_ALPHA]
     for k in range(J):
         anom[k] = False
         cause[k] = False
         rep[k] = False
         flag[k] = False
-    norm_n = norms      # torque norms in [:J], acceleration norms in [J:]
     for n in range(nbones):
         k = bone_joint[n]
         norm_n[k] = np.sqrt(tau[6 + 2 * n] ** 2 + tau[7 + 2 * n] ** 2)
@@ -173,207 +219,30 @@ def step(parent, axis, E_tree, r_tree, I, joint_body, joint_offset,
             norm_n[3 * J + k] = min(norm_n[J + k], thr_a)
     # Bones do not stretch: a joint measured far off its bone's length has jumped (also along the bone,
     # which leaves the bone's direction, and so the dynamics, unmoved).
+    P, ok, joint_offset, stretch = s.P, s.ok, s.joint_offset, cfg[C_STRETCH]
     for n in range(nbones):
         k, p = bone_joint[n], bone_parent[n]
         if ok[k] and ok[p] and not held[k]:
             length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
             measured = np.sqrt((P[k, 0] - P[p, 0]) ** 2 + (P[k, 1] - P[p, 1]) ** 2 + (P[k, 2] - P[p, 2]) ** 2)
-            if abs(measured - length) > max(cfg[C_STRETCH] * length, STRETCH_MIN):
+            if abs(measured - length) > max(stretch * length, STRETCH_MIN):
                 cause[k] = True
     any_flag = False
     for k in range(J):
         any_flag = any_flag or flag[k] or cause[k]
-    if any_flag:
-        _attribute(J, lparent, subtree, depth, modelled, flag, anom, cause, rep)
-    # Every judged frame feeds the window, flagged ones at the threshold (winsorised): excluding them
-    # would truncate the distribution and drag the threshold down until everything is flagged; taking
-    # them whole would let one glitch raise it for seconds. Valid frames are the ones a repair starts from.
-    for n in range(nbones):
-        k = bone_joint[n]
-        if judged and not held[k]:
-            _push(win_t, win_n, win_a, win_head, win_count, win_sums, k, t, norm_n[2 * J + k], norm_n[3 * J + k],
-                  window)
-        if not rep[k]:
-            for m in (6 + 2 * n, 7 + 2 * n):
-                tau_last[m] = tau[m]
-                x = q_m[m + 1]
-                if qseen[m + 1]:
-                    qmin[m + 1] = min(qmin[m + 1], x)
-                    qmax[m + 1] = max(qmax[m + 1], x)
-                else:
-                    qmin[m + 1] = qmax[m + 1] = x
-                    qseen[m + 1] = True
-    if judged and not held[root]:
-        _push(win_t, win_n, win_a, win_head, win_count, win_sums, root, t, norm_n[2 * J + root],
-              norm_n[3 * J + root], window)
-
-    # -- repair state machine per joint (its bone's two DOF; the root: the free-flyer)
-    for k in range(J):
-        if not modelled[k]:
-            continue
-        if rep[k]:
-            ok_streak[k] = 0
-            if mode[k] != SIM:
-                mode[k] = SIM
-                sim_t0[k] = t
-                if k != root:
-                    n = _bone_of(bone_joint, k)
-                    for m in (6 + 2 * n, 7 + 2 * n):
-                        tau_start[m] = tau_last[m]
-        elif mode[k] == SIM:
-            ok_streak[k] += 1
-            dist = 0.0
-            for j in range(3):
-                dist += (jp[k, j] - prev_joints[k, j]) ** 2
-            trust = cfg[C_ACCEPT] + cfg[C_ACCEPT_RATE] * (t - sim_t0[k])
-            if ok_streak[k] >= cfg[C_OK_FRAMES] and (np.sqrt(dist) < trust or t - sim_t0[k] > horizon):
-                mode[k] = BLEND
-                blend_t0[k] = t
-        elif mode[k] == BLEND and t - blend_t0[k] >= cfg[C_BLEND]:
-            mode[k] = FOLLOW
-    for k in range(J):                 # a simulated bone carries its whole sub-tree with it
-        p = lparent[k]
-        if modelled[k] and p >= 0 and mode[p] == SIM and mode[k] != SIM:
-            mode[k] = SIM
-            sim_t0[k] = sim_t0[p]
-            if k != root:
-                n = _bone_of(bone_joint, k)
-                for m in (6 + 2 * n, 7 + 2 * n):
-                    tau_start[m] = tau_last[m]
-
-    # -- the published configuration: measured, simulated, or a blend of the two
-    h = H2[1] if judged else (t - hist_t[n_hist - 2] if n_hist > 1 else 0.0)
-    any_sim = False
-    simb[:] = False
-    for n in range(nbones):
-        k = bone_joint[n]
-        if mode[k] != FOLLOW:
-            simb[1 + 2 * n] = simb[2 + 2 * n] = True
-            any_sim = True
-    if mode[root] != FOLLOW:
-        any_sim = True
-    for i in range(7):
-        if mode[root] == FOLLOW:
-            q_sim[i] = q_m[i]
-    if mode[root] == FOLLOW:
-        for i in range(6):
-            v_sim[i] = v_m[i]
-    elif h > 0:
-        # the root coasts on its last velocity, decaying; it is not simulated (nothing holds a body up)
-        decay = np.exp(-h / cfg[C_DAMPING])
-        xq, yq, zq, wq = q_sim[3], q_sim[4], q_sim[5], q_sim[6]
-        for j in range(3):
-            v_sim[j] *= decay
-            v_sim[3 + j] = 0.0
-        R00, R01, R02 = 1 - 2 * (yq * yq + zq * zq), 2 * (xq * yq - zq * wq), 2 * (xq * zq + yq * wq)
-        R10, R11, R12 = 2 * (xq * yq + zq * wq), 1 - 2 * (xq * xq + zq * zq), 2 * (yq * zq - xq * wq)
-        R20, R21, R22 = 2 * (xq * zq - yq * wq), 2 * (yq * zq + xq * wq), 1 - 2 * (xq * xq + yq * yq)
-        q_sim[0] += h * (R00 * v_sim[0] + R01 * v_sim[1] + R02 * v_sim[2])
-        q_sim[1] += h * (R10 * v_sim[0] + R11 * v_sim[1] + R12 * v_sim[2])
-        q_sim[2] += h * (R20 * v_sim[0] + R21 * v_sim[1] + R22 * v_sim[2])
-    for n in range(nbones):
-        k = bone_joint[n]
-        if mode[k] == FOLLOW:
-            for m in (7 + 2 * n, 8 + 2 * n):
-                q_sim[m] = q_m[m]
-                v_sim[m - 1] = v_m[m - 1]
-    if any_sim and h > 0:
-        # Torques: those that hold the simulated limbs' relative motion against gravity and the measured
-        # motion of what carries them (inverse dynamics with their accelerations zero), plus the last valid
-        # torques' excess over that, decaying. Holding against the carrier's *measured* acceleration is
-        # what keeps sensor noise in the carrier from shaking the limb.
-        for i in range(6):
-            a_m[i] = a_m[i] if mode[root] == FOLLOW else 0.0
-        for i in range(v_sim.shape[0]):
-            qdd[i] = a_m[i]
-        for n in range(nbones):
-            if mode[bone_joint[n]] != FOLLOW:
-                qdd[6 + 2 * n] = qdd[7 + 2 * n] = 0.0
-        rnea(parent, axis, E_tree, r_tree, I, q_sim, v_sim, qdd, g, E, r, vb, ab, fb, h6, tau2)
-        for n in range(nbones):
-            k = bone_joint[n]
-            if mode[k] != FOLLOW:
-                w = np.exp(-(t - sim_t0[k]) / cfg[C_TORQUE_DECAY])
-                for m in (6 + 2 * n, 7 + 2 * n):
-                    tau2[m] = tau2[m] + w * (tau_start[m] - tau2[m])
-        aba_hybrid(parent, axis, E_tree, r_tree, I, q_sim, v_sim, a_m, tau2, simb, g, E, r, vb, c, IA, pA, U, dd,
-                   u, ab, T, h6, qdd)
-        vmax, margin = cfg[C_V_MAX], cfg[C_RANGE_MARGIN]
-        for n in range(nbones):
-            k = bone_joint[n]
-            if mode[k] == FOLLOW:
-                continue
-            for m in (6 + 2 * n, 7 + 2 * n):
-                acc = qdd[m] - v_sim[m] / cfg[C_DAMPING]
-                vel = v_sim[m] + h * acc
-                if not np.isfinite(vel) or t - sim_t0[k] > horizon:
-                    vel = 0.0
-                vel = min(vmax, max(-vmax, vel))
-                x = q_sim[m + 1] + h * vel
-                if qseen[m + 1]:
-                    lo, hi = qmin[m + 1] - margin, qmax[m + 1] + margin
-                    if x < lo or x > hi:
-                        x = min(hi, max(lo, x))
-                        vel = 0.0
-                v_sim[m] = vel
-                q_sim[m + 1] = x
-                out_torque[k] = np.sqrt(tau2[6 + 2 * n] ** 2 + tau2[7 + 2 * n] ** 2)
-    for i in range(q_out.shape[0]):
-        q_out[i] = q_sim[i]
-    for n in range(nbones):
-        k = bone_joint[n]
-        if mode[k] == BLEND:
-            w = min(1.0, (t - blend_t0[k]) / cfg[C_BLEND])
-            w = w * w * (3.0 - 2.0 * w)
-            for m in (7 + 2 * n, 8 + 2 * n):
-                q_out[m] = (1.0 - w) * q_sim[m] + w * q_m[m]
-    if mode[root] == BLEND:
-        w = min(1.0, (t - blend_t0[root]) / cfg[C_BLEND])
-        w = w * w * (3.0 - 2.0 * w)
-        sign = 1.0 if q_sim[3] * q_m[3] + q_sim[4] * q_m[4] + q_sim[5] * q_m[5] + q_sim[6] * q_m[6] >= 0 else -1.0
-        for i in range(7):
-            q_out[i] = (1.0 - w) * q_sim[i] + w * (sign if i >= 3 else 1.0) * q_m[i]
-    nq = 0.0
-    for i in range(3, 7):
-        nq += q_out[i] * q_out[i]
-    for i in range(3, 7):
-        q_out[i] /= np.sqrt(nq)
-
-    # -- published positions, states and torques
-    forward_kinematics(parent, axis, E_tree, r_tree, joint_body, joint_offset, q_out, E, r, oR, op, joints_out)
-    for k in range(J):
-        if modelled[k]:
-            if mode[k] != FOLLOW or swp[k]:
-                out_state[k] = REPAIRED
-            else:
-                out_state[k] = INFERRED_VALID if trk[k] == 1 else VALID
-            if mode[k] == FOLLOW or k == root:
-                out_torque[k] = norm_n[k]
-        else:
-            p = lparent[k]
-            if ok[k] and ok[p]:
-                for j in range(3):
-                    offsets[k, j] = P[k, j] - P[p, j]
-                out_state[k] = INFERRED_VALID if trk[k] == 1 else VALID
-            else:
-                out_state[k] = HELD
-            for j in range(3):
-                joints_out[k, j] = joints_out[p, j] + offsets[k, j]
-            out_torque[k] = 0.0
-    for k in range(J):
-        for j in range(3):
-            prev_joints[k, j] = joints_out[k, j]
-    counters[1] += 1
-    return status
+    return any_flag
 
 
-@njit(cache=True, inline="always")
-def _attribute(J, lparent, subtree, depth, modelled, flag, anom, cause, rep):
+@njit(cache=True)
+def attribute(s):
     """Blame each flag on the nearest anomalously accelerating bones of its sub-tree, climb while the
-    bone above accelerates anomalously too, and mark the blamed sub-trees for repair (the offline
-    detector's rule, dynamics.detector, one frame at a time). Online, a torque flag that no anomalous
-    acceleration explains is not repaired: with only a rolling window to judge by, such flags are the
-    heavy tail of real motion far more often than tracking failures."""
+    bone above accelerates anomalously too, and mark the blamed sub-trees for repair in s.rep (the
+    offline detector's rule, dynamics.detector, one frame at a time). Online, a torque flag that no
+    anomalous acceleration explains is not repaired: with only a rolling window to judge by, such flags
+    are the heavy tail of real motion far more often than tracking failures."""
+    lparent, subtree, depth, modelled = s.lparent, s.subtree, s.depth, s.modelled
+    flag, anom, cause, rep = s.flag, s.anom, s.cause, s.rep
+    J = modelled.shape[0]
     for j in range(J):
         if not (flag[j] and modelled[j]) or cause[j]:
             continue
@@ -402,56 +271,245 @@ def _attribute(J, lparent, subtree, depth, modelled, flag, anom, cause, rep):
                     rep[k] = True
 
 
+@njit(cache=True)
+def learn(s, t, judged):
+    """Every judged frame feeds the window, flagged ones at the threshold (winsorised): excluding them
+    would truncate the distribution and drag the threshold down until everything is flagged; taking
+    them whole would let one glitch raise it for seconds. The torques and coordinate ranges of the
+    joints not to be repaired are the valid state a repair starts from."""
+    bone_joint, held, rep, norm_n = s.bone_joint, s.held, s.rep, s.norms
+    win_t, win_n, win_a, win_head, win_count, win_sums = s.win_t, s.win_n, s.win_a, s.win_head, s.win_count, \
+        s.win_sums
+    tau, tau_last, q_m, qmin, qmax, qseen = s.tau, s.tau_last, s.q_m, s.qmin, s.qmax, s.qseen
+    J = held.shape[0]
+    root = s.pelvis[0]
+    window = s.cfg[C_WINDOW]
+    for n in range(bone_joint.shape[0]):
+        k = bone_joint[n]
+        if judged and not held[k]:
+            _push(win_t, win_n, win_a, win_head, win_count, win_sums, k, t, norm_n[2 * J + k], norm_n[3 * J + k],
+                  window)
+        if not rep[k]:
+            for m in (6 + 2 * n, 7 + 2 * n):
+                tau_last[m] = tau[m]
+                x = q_m[m + 1]
+                if qseen[m + 1]:
+                    qmin[m + 1] = min(qmin[m + 1], x)
+                    qmax[m + 1] = max(qmax[m + 1], x)
+                else:
+                    qmin[m + 1] = qmax[m + 1] = x
+                    qseen[m + 1] = True
+    if judged and not held[root]:
+        _push(win_t, win_n, win_a, win_head, win_count, win_sums, root, t, norm_n[2 * J + root],
+              norm_n[3 * J + root], window)
+
+
+@njit(cache=True)
+def advance_modes(s, t):
+    """The repair state machine per joint (its bone's two DOF; the root: the free-flyer): a joint to be
+    repaired is simulated (SIM) from its last valid torques; a simulated one blends back (BLEND) once
+    the measurement has been valid for ok_frames and is near the simulation, or the horizon is over;
+    a blend ends after `blend` seconds. A simulated joint carries its whole sub-tree with it."""
+    modelled, rep, mode, ok_streak, sim_t0, blend_t0 = s.modelled, s.rep, s.mode, s.ok_streak, s.sim_t0, \
+        s.blend_t0
+    bone_joint, lparent, jp, prev_joints, cfg = s.bone_joint, s.lparent, s.jp, s.prev_joints, s.cfg
+    tau_start, tau_last = s.tau_start, s.tau_last
+    J = modelled.shape[0]
+    root = s.pelvis[0]
+    horizon = cfg[C_HORIZON]
+    for k in range(J):
+        if not modelled[k]:
+            continue
+        if rep[k]:
+            ok_streak[k] = 0
+            if mode[k] != SIM:
+                mode[k] = SIM
+                sim_t0[k] = t
+                if k != root:
+                    n = _bone_of(bone_joint, k)
+                    for m in (6 + 2 * n, 7 + 2 * n):
+                        tau_start[m] = tau_last[m]
+        elif mode[k] == SIM:
+            ok_streak[k] += 1
+            dist = 0.0
+            for j in range(3):
+                dist += (jp[k, j] - prev_joints[k, j]) ** 2
+            trust = cfg[C_ACCEPT] + cfg[C_ACCEPT_RATE] * (t - sim_t0[k])
+            if ok_streak[k] >= cfg[C_OK_FRAMES] and (np.sqrt(dist) < trust or t - sim_t0[k] > horizon):
+                mode[k] = BLEND
+                blend_t0[k] = t
+        elif mode[k] == BLEND and t - blend_t0[k] >= cfg[C_BLEND]:
+            mode[k] = FOLLOW
+    for k in range(J):
+        p = lparent[k]
+        if modelled[k] and p >= 0 and mode[p] == SIM and mode[k] != SIM:
+            mode[k] = SIM
+            sim_t0[k] = sim_t0[p]
+            if k != root:
+                n = _bone_of(bone_joint, k)
+                for m in (6 + 2 * n, 7 + 2 * n):
+                    tau_start[m] = tau_last[m]
+
+
+@njit(cache=True)
+def simulate(s, t, judged):
+    """The simulated configuration s.q_sim: the measurement where a joint follows it; elsewhere one step
+    forward (hybrid ABA) under the torques that hold the simulated limbs against gravity and the measured
+    motion of what carries them, plus the last valid torques' excess over that, decaying; damped, bounded
+    in velocity, range and horizon. The root is not simulated: it coasts on its last velocity, decaying
+    (nothing holds a body up)."""
+    mode, bone_joint, q_sim, v_sim, q_m, v_m, a_m = s.mode, s.bone_joint, s.q_sim, s.v_sim, s.q_m, s.v_m, s.a_m
+    hist_t, H2, simb, cfg, sim_t0 = s.hist_t, s.H2, s.simb, s.cfg, s.sim_t0
+    nbones = bone_joint.shape[0]
+    root = s.pelvis[0]
+    n_hist = s.counters[0]
+    h = H2[1] if judged else (t - hist_t[n_hist - 2] if n_hist > 1 else 0.0)
+    any_sim = False
+    simb[:] = False
+    for n in range(nbones):
+        k = bone_joint[n]
+        if mode[k] != FOLLOW:
+            simb[1 + 2 * n] = simb[2 + 2 * n] = True
+            any_sim = True
+    if mode[root] != FOLLOW:
+        any_sim = True
+    for i in range(7):
+        if mode[root] == FOLLOW:
+            q_sim[i] = q_m[i]
+    if mode[root] == FOLLOW:
+        for i in range(6):
+            v_sim[i] = v_m[i]
+    elif h > 0:
+        decay = np.exp(-h / cfg[C_DAMPING])
+        xq, yq, zq, wq = q_sim[3], q_sim[4], q_sim[5], q_sim[6]
+        for j in range(3):
+            v_sim[j] *= decay
+            v_sim[3 + j] = 0.0
+        R00, R01, R02 = 1 - 2 * (yq * yq + zq * zq), 2 * (xq * yq - zq * wq), 2 * (xq * zq + yq * wq)
+        R10, R11, R12 = 2 * (xq * yq + zq * wq), 1 - 2 * (xq * xq + zq * zq), 2 * (yq * zq - xq * wq)
+        R20, R21, R22 = 2 * (xq * zq - yq * wq), 2 * (yq * zq + xq * wq), 1 - 2 * (xq * xq + yq * yq)
+        q_sim[0] += h * (R00 * v_sim[0] + R01 * v_sim[1] + R02 * v_sim[2])
+        q_sim[1] += h * (R10 * v_sim[0] + R11 * v_sim[1] + R12 * v_sim[2])
+        q_sim[2] += h * (R20 * v_sim[0] + R21 * v_sim[1] + R22 * v_sim[2])
+    for n in range(nbones):
+        k = bone_joint[n]
+        if mode[k] == FOLLOW:
+            for m in (7 + 2 * n, 8 + 2 * n):
+                q_sim[m] = q_m[m]
+                v_sim[m - 1] = v_m[m - 1]
+    if not (any_sim and h > 0):
+        return
+    # Holding against the carrier's *measured* acceleration is what keeps sensor noise in the carrier
+    # from shaking the limb.
+    qdd, tau2, tau_start, torque_out = s.qdd, s.tau2, s.tau_start, s.torque_out
+    for i in range(6):
+        a_m[i] = a_m[i] if mode[root] == FOLLOW else 0.0
+    for i in range(v_sim.shape[0]):
+        qdd[i] = a_m[i]
+    for n in range(nbones):
+        if mode[bone_joint[n]] != FOLLOW:
+            qdd[6 + 2 * n] = qdd[7 + 2 * n] = 0.0
+    rnea(s.parent, s.axis, s.E_tree, s.r_tree, s.I, q_sim, v_sim, qdd, s.g, s.E, s.r, s.vb, s.ab, s.fb, s.h6, tau2)
+    for n in range(nbones):
+        k = bone_joint[n]
+        if mode[k] != FOLLOW:
+            w = np.exp(-(t - sim_t0[k]) / cfg[C_TORQUE_DECAY])
+            for m in (6 + 2 * n, 7 + 2 * n):
+                tau2[m] = tau2[m] + w * (tau_start[m] - tau2[m])
+    aba_hybrid(s.parent, s.axis, s.E_tree, s.r_tree, s.I, q_sim, v_sim, a_m, tau2, simb, s.g, s.E, s.r, s.vb, s.c,
+               s.IA, s.pA, s.U, s.dd, s.u, s.ab, s.T, s.h6, qdd)
+    vmax, margin, damping, horizon = cfg[C_V_MAX], cfg[C_RANGE_MARGIN], cfg[C_DAMPING], cfg[C_HORIZON]
+    qmin, qmax, qseen = s.qmin, s.qmax, s.qseen
+    for n in range(nbones):
+        k = bone_joint[n]
+        if mode[k] == FOLLOW:
+            continue
+        for m in (6 + 2 * n, 7 + 2 * n):
+            acc = qdd[m] - v_sim[m] / damping
+            vel = v_sim[m] + h * acc
+            if not np.isfinite(vel) or t - sim_t0[k] > horizon:
+                vel = 0.0
+            vel = min(vmax, max(-vmax, vel))
+            x = q_sim[m + 1] + h * vel
+            if qseen[m + 1]:
+                lo, hi = qmin[m + 1] - margin, qmax[m + 1] + margin
+                if x < lo or x > hi:
+                    x = min(hi, max(lo, x))
+                    vel = 0.0
+            v_sim[m] = vel
+            q_sim[m + 1] = x
+            torque_out[k] = np.sqrt(tau2[6 + 2 * n] ** 2 + tau2[7 + 2 * n] ** 2)
+
+
+@njit(cache=True)
+def blend(s, t):
+    """The published configuration s.q_out: the simulation, blended into the measurement (smoothstep
+    over `blend` seconds) where a joint is blending back; its quaternion renormalised."""
+    mode, bone_joint, q_out, q_sim, q_m, blend_t0 = s.mode, s.bone_joint, s.q_out, s.q_sim, s.q_m, s.blend_t0
+    duration = s.cfg[C_BLEND]
+    root = s.pelvis[0]
+    for i in range(q_out.shape[0]):
+        q_out[i] = q_sim[i]
+    for n in range(bone_joint.shape[0]):
+        k = bone_joint[n]
+        if mode[k] == BLEND:
+            w = min(1.0, (t - blend_t0[k]) / duration)
+            w = w * w * (3.0 - 2.0 * w)
+            for m in (7 + 2 * n, 8 + 2 * n):
+                q_out[m] = (1.0 - w) * q_sim[m] + w * q_m[m]
+    if mode[root] == BLEND:
+        w = min(1.0, (t - blend_t0[root]) / duration)
+        w = w * w * (3.0 - 2.0 * w)
+        sign = 1.0 if q_sim[3] * q_m[3] + q_sim[4] * q_m[4] + q_sim[5] * q_m[5] + q_sim[6] * q_m[6] >= 0 else -1.0
+        for i in range(7):
+            q_out[i] = (1.0 - w) * q_sim[i] + w * (sign if i >= 3 else 1.0) * q_m[i]
+    nq = 0.0
+    for i in range(3, 7):
+        nq += q_out[i] * q_out[i]
+    for i in range(3, 7):
+        q_out[i] /= np.sqrt(nq)
+
+
+@njit(cache=True)
+def publish(s, trk):
+    """Published joints (forward kinematics of s.q_out; an unmodelled joint at its last measured offset
+    from its parent), states (REPAIRED where simulated, blended or un-swapped; HELD where an unmodelled
+    joint has no data) and torque norms."""
+    modelled, mode, swp, lparent, ok, P = s.modelled, s.mode, s.swp, s.lparent, s.ok, s.P
+    joints_out, offsets, state_out, torque_out, norm_n = s.joints_out, s.offsets, s.state_out, s.torque_out, \
+        s.norms
+    root = s.pelvis[0]
+    forward_kinematics(s.parent, s.axis, s.E_tree, s.r_tree, s.joint_body, s.joint_offset, s.q_out, s.E, s.r, s.oR,
+                       s.op, joints_out)
+    for k in range(modelled.shape[0]):
+        if modelled[k]:
+            if mode[k] != FOLLOW or swp[k]:
+                state_out[k] = REPAIRED
+            else:
+                state_out[k] = INFERRED_VALID if trk[k] == INFERRED else VALID
+            if mode[k] == FOLLOW or k == root:
+                torque_out[k] = norm_n[k]
+        else:
+            p = lparent[k]
+            if ok[k] and ok[p]:
+                for j in range(3):
+                    offsets[k, j] = P[k, j] - P[p, j]
+                state_out[k] = INFERRED_VALID if trk[k] == INFERRED else VALID
+            else:
+                state_out[k] = HELD
+            for j in range(3):
+                joints_out[k, j] = joints_out[p, j] + offsets[k, j]
+            torque_out[k] = 0.0
+    prev_joints = s.prev_joints
+    for k in range(modelled.shape[0]):
+        for j in range(3):
+            prev_joints[k, j] = joints_out[k, j]
+    s.counters[1] += 1
+
+
 @njit(cache=True, inline="always")
 def _bone_of(bone_joint, k):
     for n in range(bone_joint.shape[0]):
         if bone_joint[n] == k:
             return n
     return -1
-
-
-@structref.register
-class BodyKernelType(types.StructRef):
-    """numba type of one body's kernel state: every array `step` takes but the frame's own."""
-
-    def preprocess_fields(self, fields):
-        return tuple((name, types.unliteral(typ)) for name, typ in fields)
-
-
-class BodyKernel(structref.StructRefProxy):
-    """One body's model, plan, state and scratch arrays in a single object, so that a frame's call
-    crosses from Python into the kernel with 6 arguments instead of 89 (each costs about 60 ns)."""
-
-    def __new__(cls, *arrays):
-        # numba's own constructor is compiled afresh in every process (about 2 s); this one is cached
-        return _new_body_kernel(*arrays)
-
-
-FIELDS = ("parent", "axis", "E_tree", "r_tree", "I", "joint_body", "joint_offset", "bone_joint", "bone_parent",
-          "parent_frame", "a1", "a2", "d0", "pelvis", "lparent", "subtree", "depth", "modelled", "swap_pairs",
-          "cfg", "g", "floor", "hist_t", "hist_q", "S2", "H2", "q_m", "v_m", "a_m", "held", "ok", "P", "win_t",
-          "win_n", "win_a", "win_head", "win_count", "win_sums", "mode", "sim_t0", "blend_t0", "ok_streak",
-          "q_sim", "v_sim", "tau_start", "tau_last", "qmin", "qmax", "qseen", "q_out", "joints_out",
-          "prev_joints", "offsets", "counters", "E", "r", "vb", "ab", "fb", "c", "IA", "pA", "U", "dd", "u", "T",
-          "h6", "tau", "tau2", "qdd", "oR", "op", "Rb", "jp", "W3", "dv", "simb", "flag", "anom", "cause", "rep",
-          "swp", "no_use", "norms")
-structref.define_proxy(BodyKernel, BodyKernelType, list(FIELDS))
-
-
-@njit(cache=True)
-def _new_body_kernel(*arrays):
-    return BodyKernel(*arrays)
-
-
-@njit(cache=True)
-def step_body(s, P_in, trk, t, out_state, out_torque):
-    """`step` with the body's arrays taken from its BodyKernel."""
-    return step(s.parent, s.axis, s.E_tree, s.r_tree, s.I, s.joint_body, s.joint_offset, s.bone_joint,
-                s.bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.pelvis, s.lparent, s.subtree, s.depth,
-                s.modelled, s.swap_pairs, s.cfg, s.g, s.floor, s.hist_t, s.hist_q, s.S2, s.H2, s.q_m, s.v_m,
-                s.a_m, s.held, s.ok, s.P, s.win_t, s.win_n, s.win_a, s.win_head, s.win_count, s.win_sums,
-                s.mode, s.sim_t0, s.blend_t0, s.ok_streak, s.q_sim, s.v_sim, s.tau_start, s.tau_last, s.qmin,
-                s.qmax, s.qseen, s.q_out, s.joints_out, s.prev_joints, s.offsets, s.counters, s.E, s.r, s.vb,
-                s.ab, s.fb, s.c, s.IA, s.pA, s.U, s.dd, s.u, s.T, s.h6, s.tau, s.tau2, s.qdd, s.oR, s.op, s.Rb,
-                s.jp, s.W3, s.dv, s.simb, s.flag, s.anom, s.cause, s.rep, s.swp, s.no_use, s.norms, P_in, trk,
-                t, out_state, out_torque)

@@ -71,11 +71,12 @@ def _correct(args: argparse.Namespace) -> int:
     t1 = time.perf_counter()
     _progress(f"read {len(rec.frames)} frames ({rec.layout}) from {args.input} in {t1 - t0:.2f} s")
     if args.mode == "online":
+        from physkel.dynamics.frames import REPAIRED
         from physkel.dynamics.online import Pipeline
         from physkel.service.config import online_settings
 
         frames = Pipeline(online_settings(config), rec.layout, rec.sensor).run(rec)
-        repaired = sum(int((b.state == 2).sum()) for f in frames for b in f.bodies)
+        repaired = sum(int((b.state == REPAIRED).sum()) for f in frames for b in f.bodies)
         summary = f"{repaired} repaired joint-frames (online, causal: what the service publishes)"
     else:
         frames, results, how = correct_recording(rec, settings(config))

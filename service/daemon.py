@@ -14,7 +14,7 @@ from collections import deque
 import msgpack
 import numpy as np
 
-from physkel.dynamics.frames import CorrectedFrame
+from physkel.dynamics.frames import REPAIRED, CorrectedFrame
 from physkel.service.replay import Replay
 from physkel.dynamics.online import Pipeline, warm_up
 from physkel.service import transport
@@ -208,7 +208,7 @@ class Daemon:
         s.frames += 1
         s.bodies = len(out.bodies)
         joints = sum(len(b.state) for b in out.bodies)
-        s.repaired.append(sum(int((b.state == 2).sum()) for b in out.bodies) / joints if joints else 0.0)
+        s.repaired.append(sum(int((b.state == REPAIRED).sum()) for b in out.bodies) / joints if joints else 0.0)
 
 
 def _sensor_gravity(source):

@@ -10,6 +10,7 @@ import time
 import msgpack
 import numpy as np
 
+from physkel.dynamics.frames import REPAIRED
 from physkel.service import transport
 
 
@@ -28,7 +29,7 @@ def watch(config: dict, prefix: str, duration: float | None) -> int:
             s["times"] = [t for t in s["times"] if now - t < 2.0] + [now]
             if "wall" in m:
                 s["latency"] = (s["latency"] + [(now - m["wall"]) * 1e3])[-100:]
-            s["bodies"] = [(b["id"], int((np.frombuffer(b["state"], np.uint8) == 2).sum())) for b in m["bodies"]]
+            s["bodies"] = [(b["id"], int((np.frombuffer(b["state"], np.uint8) == REPAIRED).sum())) for b in m["bodies"]]
 
     def on_status(sample) -> None:
         m = msgpack.unpackb(bytes(sample.payload), raw=False)

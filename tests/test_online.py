@@ -5,7 +5,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from physkel.drivers.files import read_recording
-from physkel.dynamics.frames import Body, Frame, Recording
+from physkel.dynamics.frames import REPAIRED, Body, Frame, Recording
 from physkel.dynamics.online import OnlineSettings, Pipeline
 
 from conftest import SHARED_DATA
@@ -37,7 +37,7 @@ def test_online_output_is_causal_and_run_equals_step(shared_data):
     stepped = [stepper.step(f) for f in rec.frames]
     for a, b in zip(arrays(stepped, 1), arrays(full, 1)):
         np.testing.assert_array_equal(a, b)
-    assert sum((f.bodies[0].state == 2).sum() for f in full) > 0      # it did repair something
+    assert sum((f.bodies[0].state == REPAIRED).sum() for f in full) > 0      # it did repair something
 
 
 def test_a_spike_is_repaired_online():
@@ -52,7 +52,7 @@ def test_a_spike_is_repaired_online():
     J, S, _ = arrays(out)
     raw_err = np.linalg.norm(truth[60:62, k] + [0.0, 0.3, 0.1] - truth[60:62, k], axis=1)
     err = np.linalg.norm(J[60:62, k] - truth[60:62, k], axis=1)
-    assert (S[60:62, k] == 2).all()
+    assert (S[60:62, k] == REPAIRED).all()
     assert err.max() < 0.3 * raw_err.min()
     clean = np.r_[20:55, 70:100]
     assert np.median(np.linalg.norm(J[clean, k] - truth[clean, k], axis=1)) < 0.01

@@ -1,0 +1,188 @@
+"""One tracked body's state for the online step, declared once: a table of named fields (shape in the
+body's sizes, dtype) from which the numba StructRef type, the allocation and the compiled step's access
+(`s.<name>`) all follow. Nothing is passed by position, so no two buffers can be swapped by a miscount.
+
+The sizes: J layout joints, nq/nv configuration/velocity dimensions, nb bodies of the model, `bones`
+modelled bones (two bodies each), `pelvis` joints fixing the root's frame, `pairs` left/right leg joint
+pairs, `window` the capacity of a rolling window, `cfg` the settings vector.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+from numba.core import types
+from numba.experimental import structref
+
+from .numba_cache import configure
+
+configure()
+
+F8, I8, U1, B1 = np.float64, np.int64, np.uint8, np.bool_
+
+# roles: what the caller gives (the model, its plan, the settings) and what starts at zero unless an
+# initial value is given (state kept between frames, scratch overwritten within one)
+GIVEN, STATE, SCRATCH = "given", "state", "scratch"
+
+
+class Field(NamedTuple):
+    name: str
+    shape: tuple        # each entry a size name (see the module docstring) or a number
+    dtype: type
+    role: str
+    doc: str
+
+
+FIELDS = (
+    # the model (dynamics.model) and its IK plan (dynamics.ik)
+    Field("parent", ("nb",), I8, GIVEN, "parent body of each body (-1: the world)"),
+    Field("axis", ("nb", 3), F8, GIVEN, "revolute axis of each body's joint"),
+    Field("E_tree", ("nb", 3, 3), F8, GIVEN, "fixed rotation parent -> joint frame"),
+    Field("r_tree", ("nb", 3), F8, GIVEN, "fixed offset of the joint in the parent"),
+    Field("I", ("nb", 6, 6), F8, GIVEN, "spatial inertia of each body"),
+    Field("joint_body", ("J",), I8, GIVEN, "body carrying each layout joint"),
+    Field("joint_offset", ("J", 3), F8, GIVEN, "position of each joint in its body"),
+    Field("bone_joint", ("bones",), I8, GIVEN, "the joint each bone ends at, in model order"),
+    Field("bone_parent", ("bones",), I8, GIVEN, "the joint each bone starts at"),
+    Field("parent_frame", ("bones",), I8, GIVEN, "row of Rb holding the frame the bone hangs from"),
+    Field("a1", ("bones", 3), F8, GIVEN, "first axis of each bone"),
+    Field("a2", ("bones", 3), F8, GIVEN, "second axis of each bone"),
+    Field("d0", ("bones", 3), F8, GIVEN, "rest direction of each bone"),
+    Field("pelvis", ("pelvis",), I8, GIVEN, "root, then the joints that fix its frame"),
+    # the layout's tree, for detection and attribution (dynamics.detector)
+    Field("lparent", ("J",), I8, GIVEN, "parent joint of each layout joint (-1: the root)"),
+    Field("subtree", ("J", "J"), B1, GIVEN, "subtree[j, k]: k is j or below it"),
+    Field("depth", ("J",), I8, GIVEN, "joints from the root"),
+    Field("modelled", ("J",), B1, GIVEN, "the joint ends a modelled bone (or is the root)"),
+    Field("swap_pairs", ("pairs", 2), I8, GIVEN, "left/right leg joint pairs"),
+    # settings
+    Field("cfg", ("cfg",), F8, GIVEN, "settings vector, indices C_* of online_step"),
+    Field("g", (3,), F8, GIVEN, "gravity in the sensor frame"),
+    Field("floor", ("2J",), F8, GIVEN, "lowest thresholds: torque [:J], acceleration [J:]"),
+    # the measurement: the last three IK solutions and their causal derivatives
+    Field("hist_t", (3,), F8, STATE, "times of the frames in the history"),
+    Field("hist_q", (3, "nq"), F8, STATE, "their IK solutions"),
+    Field("S2", (2, "nv"), F8, SCRATCH, "slopes between consecutive history frames"),
+    Field("H2", (2,), F8, SCRATCH, "their time steps"),
+    Field("q_m", ("nq",), F8, STATE, "measured configuration"),
+    Field("v_m", ("nv",), F8, STATE, "measured velocity"),
+    Field("a_m", ("nv",), F8, STATE, "measured acceleration"),
+    Field("held", ("J",), B1, SCRATCH, "IK held the joint's coordinates for lack of data"),
+    Field("ok", ("J",), B1, SCRATCH, "the joint's input is usable"),
+    Field("P", ("J", 3), F8, SCRATCH, "the input, zero where unusable, legs un-swapped"),
+    # the detector's rolling windows, per joint (ring buffers with running sums)
+    Field("win_t", ("J", "window"), F8, STATE, "times"),
+    Field("win_n", ("J", "window"), F8, STATE, "torque norms"),
+    Field("win_a", ("J", "window"), F8, STATE, "acceleration norms"),
+    Field("win_head", ("J",), I8, STATE, "next slot"),
+    Field("win_count", ("J",), I8, STATE, "entries"),
+    Field("win_sums", ("J", 4), F8, STATE, "sum n, sum n^2, sum a, sum a^2"),
+    # the repair state machine and its simulation
+    Field("mode", ("J",), I8, STATE, "FOLLOW / SIM / BLEND per joint"),
+    Field("sim_t0", ("J",), F8, STATE, "when the joint's simulation started"),
+    Field("blend_t0", ("J",), F8, STATE, "when its blend started"),
+    Field("ok_streak", ("J",), I8, STATE, "valid frames in a row while simulated"),
+    Field("q_sim", ("nq",), F8, STATE, "simulated configuration"),
+    Field("v_sim", ("nv",), F8, STATE, "simulated velocity"),
+    Field("tau_start", ("nv",), F8, STATE, "torques when the simulation started"),
+    Field("tau_last", ("nv",), F8, STATE, "last valid torques"),
+    Field("qmin", ("nq",), F8, STATE, "lowest valid coordinate seen"),
+    Field("qmax", ("nq",), F8, STATE, "highest valid coordinate seen"),
+    Field("qseen", ("nq",), B1, STATE, "a valid coordinate was seen"),
+    # what is published
+    Field("q_out", ("nq",), F8, STATE, "published configuration"),
+    Field("joints_out", ("J", 3), F8, STATE, "published joint positions"),
+    Field("prev_joints", ("J", 3), F8, STATE, "the previous frame's published joints"),
+    Field("offsets", ("J", 3), F8, STATE, "last measured offset of each unmodelled joint from its parent"),
+    Field("state_out", ("J",), U1, STATE, "published joint states (dynamics.frames VALID ... HELD)"),
+    Field("torque_out", ("J",), F8, STATE, "published torque norms"),
+    Field("counters", (2,), I8, STATE, "frames in the history, frames processed"),
+    # kernel scratch (dynamics.kernels, dynamics.ik)
+    Field("E", ("nb", 3, 3), F8, SCRATCH, "Xup rotations"),
+    Field("r", ("nb", 3), F8, SCRATCH, "Xup translations"),
+    Field("vb", ("nb", 6), F8, SCRATCH, "body velocities"),
+    Field("ab", ("nb", 6), F8, SCRATCH, "body accelerations"),
+    Field("fb", ("nb", 6), F8, SCRATCH, "body forces"),
+    Field("c", ("nb", 6), F8, SCRATCH, "velocity-product accelerations"),
+    Field("IA", ("nb", 6, 6), F8, SCRATCH, "articulated inertias"),
+    Field("pA", ("nb", 6), F8, SCRATCH, "articulated bias forces"),
+    Field("U", ("nb", 6), F8, SCRATCH, "IA S"),
+    Field("dd", ("nb",), F8, SCRATCH, "S^T IA S"),
+    Field("u", ("nb",), F8, SCRATCH, "tau - S^T pA"),
+    Field("T", (6, 6), F8, SCRATCH, "congruence transform"),
+    Field("h6", (6,), F8, SCRATCH, "spatial vector"),
+    Field("tau", ("nv",), F8, SCRATCH, "torques of the measurement"),
+    Field("tau2", ("nv",), F8, SCRATCH, "torques driving the simulation"),
+    Field("qdd", ("nv",), F8, SCRATCH, "accelerations of the simulation"),
+    Field("oR", ("nb", 3, 3), F8, SCRATCH, "body orientations in the world"),
+    Field("op", ("nb", 3), F8, SCRATCH, "body origins in the world"),
+    Field("Rb", ("bones+1", 3, 3), F8, SCRATCH, "IK bone frames in the world (row 0: the root)"),
+    Field("jp", ("J", 3), F8, SCRATCH, "joints reconstructed by IK"),
+    Field("W3", (3, 3, 3), F8, SCRATCH, "IK rotations"),
+    Field("dv", (3,), F8, SCRATCH, "IK direction"),
+    Field("simb", ("nb",), B1, SCRATCH, "bodies simulated (hybrid ABA)"),
+    Field("flag", ("J",), B1, SCRATCH, "torque over its threshold"),
+    Field("anom", ("J",), B1, SCRATCH, "acceleration over its threshold"),
+    Field("cause", ("J",), B1, SCRATCH, "blamed for a flag"),
+    Field("rep", ("J",), B1, SCRATCH, "to be repaired"),
+    Field("swp", ("J",), B1, SCRATCH, "leg un-swapped this frame"),
+    Field("no_use", ("J",), B1, SCRATCH, "all False: IK takes no directions"),
+    Field("norms", ("4J",), F8, SCRATCH, "torque, acceleration norms; both as the window takes them"),
+)
+NAMES = tuple(f.name for f in FIELDS)
+
+
+@structref.register
+class BodyKernelType(types.StructRef):
+    """numba type of one body's online state."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class BodyKernel(structref.StructRefProxy):
+    """One body's online state in a single object: a frame's call crosses from Python into the kernel
+    with a handful of arguments instead of one per array (each costs about 60 ns). Build it with
+    `allocate`."""
+
+    def __new__(cls, *arrays):
+        # numba's own constructor is compiled afresh in every process (about 2 s); this one is cached
+        return _new_body_kernel(*arrays)
+
+
+structref.define_proxy(BodyKernel, BodyKernelType, list(NAMES))
+
+@njit(cache=True)
+def _new_body_kernel(*arrays):
+    return BodyKernel(*arrays)
+
+
+def field_shape(field: Field, sizes: dict[str, int]) -> tuple[int, ...]:
+    return tuple(d if isinstance(d, int) else sizes[d] for d in field.shape)
+
+
+def allocate(sizes: dict[str, int], **given: np.ndarray) -> tuple[BodyKernel, dict[str, np.ndarray]]:
+    """The kernel state of one body and its arrays by name: every GIVEN field from `given`, every other
+    one zero unless `given` sets its initial value. Shapes and dtypes are checked against the table (an
+    array of another type would silently compile a second kernel)."""
+    sizes = dict(sizes)
+    sizes.update({"2J": 2 * sizes["J"], "4J": 4 * sizes["J"], "bones+1": sizes["bones"] + 1})
+    unknown = set(given) - set(NAMES)
+    if unknown:
+        raise ValueError(f"online state: no field named {sorted(unknown)}")
+    arrays = {}
+    for f in FIELDS:
+        shape = field_shape(f, sizes)
+        if f.name in given:
+            a = np.ascontiguousarray(given[f.name])
+            if a.shape != shape or a.dtype != f.dtype:
+                raise ValueError(f"online state: field {f.name} must be {f.dtype.__name__} {shape}, got "
+                                 f"{a.dtype} {a.shape}")
+        elif f.role == GIVEN:
+            raise ValueError(f"online state: field {f.name} ({f.doc}) must be given")
+        else:
+            a = np.zeros(shape, f.dtype)
+        arrays[f.name] = a
+    kernel = BodyKernel(*(arrays[name] for name in NAMES))
+    return kernel, arrays
