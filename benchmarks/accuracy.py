@@ -3,6 +3,13 @@ corrupted the way a Kinect fails, as one table.
 
     python benchmarks/accuracy.py [--seeds 0 1 2] [--clips tune|test|all] [--quick]
                                   [--setting name=value ...] [--json PATH]
+    python benchmarks/accuracy.py --sweep [--split tune|heldout|all] [--quick] [--cases N] [--jobs N]
+                                  [--family NAME ...] [--methods online offline] [--seed S]
+                                  [--setting name=value ...] [--offline-setting name=value ...] [--json PATH]
+
+Without --sweep: the fixed corruption mix below on fixed clips (what the defaults were first tuned on).
+With --sweep: corruption drawn per case from wide families, a tune and a held-out half of clips and
+families, medians and worst deciles per family (benchmarks/sweep.py; docs/accuracy.md).
 
 Ground truth: every CMU clip under ../shared/data/mocap/cmu but scaled_131_01 (a copy of 131_01), read as
 Kinect v2 at 30 Hz (body 0) and placed in Kinect v2 camera space (x to the sensor's left, y up, z toward
@@ -85,8 +92,9 @@ def clip_paths() -> dict[str, Path]:
     return dict(sorted(paths.items()))
 
 
-def place_in_camera(positions: np.ndarray) -> np.ndarray:
-    """Mocap positions (F, J, 3), Y up, floor at y = 0, in Kinect v2 camera space (module docstring)."""
+def place_in_camera(positions: np.ndarray, distance: float = DISTANCE) -> np.ndarray:
+    """Mocap positions (F, J, 3), Y up, floor at y = 0, in Kinect v2 camera space (module docstring), the
+    middle of the pelvis's travel `distance` m in front of the sensor."""
     ix = KINECT_V2.index
     right = (positions[:, ix("HipRight")] - positions[:, ix("HipLeft")]
              + positions[:, ix("ShoulderRight")] - positions[:, ix("ShoulderLeft")])
@@ -99,7 +107,7 @@ def place_in_camera(positions: np.ndarray) -> np.ndarray:
     out = positions @ rot.T
     pelvis = out[:, KINECT_V2.root]
     middle = 0.5 * (pelvis.min(axis=0) + pelvis.max(axis=0))
-    return out - np.array([middle[0], SENSOR_HEIGHT, middle[2] - DISTANCE])
+    return out - np.array([middle[0], SENSOR_HEIGHT, middle[2] - distance])
 
 
 def make_case(clip: str, path: Path, seed: int) -> Case:
@@ -333,8 +341,26 @@ def main() -> None:
     ap.add_argument("--setting", type=parse_setting, action="append", default=[],
                     help="name=value: override an OnlineSettings field (repeatable)")
     ap.add_argument("--json", type=Path, help="write every number here")
+    sw = ap.add_argument_group("sweep (benchmarks/sweep.py)")
+    sw.add_argument("--sweep", action="store_true", help="wide corruption families, tune / held-out halves")
+    sw.add_argument("--split", choices=("tune", "heldout", "all"), default="all")
+    sw.add_argument("--cases", type=int, help="cases per family (default 48, 3 with --quick)")
+    sw.add_argument("--family", action="append", default=[], help="only this family (repeatable)")
+    sw.add_argument("--methods", nargs="+", choices=("online", "offline"), default=["online", "offline"])
+    sw.add_argument("--seed", type=int, default=0, help="base seed of the drawn cases")
+    sw.add_argument("--jobs", type=int, default=1, help="worker processes")
+    sw.add_argument("--offline-setting", type=parse_setting, action="append", default=[],
+                    help="name=value: override an offline Settings field (repeatable)")
+    sw.add_argument("--no-cli-check", dest="cli_check", action="store_false",
+                    help="skip checking the in-process runs against `physkel correct` on one case")
     args = ap.parse_args()
     started = time.perf_counter()
+    if args.sweep:
+        from benchmarks.sweep import sweep
+        result = sweep(args)
+        if args.json:
+            args.json.write_text(json.dumps(strict_json(result), indent=1, default=str))
+        return
 
     paths = clip_paths()
     chosen = [c for c in paths if args.clips == "all" or (c in TUNE) == (args.clips == "tune")]

@@ -21,6 +21,12 @@ repeats a noisy pose exactly and a swap exchanges the legs' noisy positions exac
 
 Tracking state: each event's joints are all INFERRED or all TRACKED (a coin flip per event: the sensor's
 own flag cannot be trusted), and INFERRED_CLEAN of the clean frame-joints are INFERRED too.
+
+All of this is the default `Mix` (LEGACY, what benchmarks/accuracy.py scores without --sweep); a Mix also
+holds what the wide families of benchmarks/sweep.py vary: event rates and sizes, spikes on any joint,
+drift occlusions (a limb sliding part of the way toward the torso or the other limb with a smooth onset),
+the probability that an event is reported INFERRED (the sensor's honesty), jitter size, noise growing with
+distance, and a body that appears only from some frame on.
 """
 from __future__ import annotations
 
@@ -135,17 +141,17 @@ def _random_unit(rng: np.random.Generator) -> np.ndarray:
 class _Placer:
     """Random non-overlapping placement of events on limbs."""
 
-    def __init__(self, rng: np.random.Generator, n_frames: int, limb_names):
-        self.rng, self.n = rng, n_frames
+    def __init__(self, rng: np.random.Generator, n_frames: int, limb_names, first: int = 0):
+        self.rng, self.n, self.first = rng, n_frames, first
         self.busy = {name: np.zeros(n_frames, bool) for name in limb_names}
 
     def place(self, length: int, limb_options: list[tuple[str, ...]]) -> tuple[int, tuple[str, ...]] | None:
         """A start frame and the limbs (one of `limb_options`) free for `length` frames, or None."""
         last = self.n - MARGIN - length
-        if last < MARGIN:
+        if last < self.first + MARGIN:
             return None
         for _ in range(TRIES):
-            start = int(self.rng.integers(MARGIN, last + 1))
+            start = int(self.rng.integers(self.first + MARGIN, last + 1))
             chosen = limb_options[int(self.rng.integers(len(limb_options)))]
             lo, hi = max(start - GAP, 0), min(start + length + GAP, self.n)
             if not any(self.busy[name][lo:hi].any() for name in chosen):
@@ -155,17 +161,71 @@ class _Placer:
         return None
 
 
-def corrupt(rng: np.random.Generator, truth: np.ndarray, t: np.ndarray, layout: Layout = KINECT_V2) -> Corruption:
-    """Corrupt `truth` (F, J, 3) metres at times `t` (F,) seconds; see the module docstring."""
+@dataclass(frozen=True)
+class Mix:
+    """The parameters of one corruption: rates per second of each event kind (0: none; otherwise at least
+    one event is tried), their sizes and durations, how honest the tracking state is, and the noise. The
+    defaults are the fixed mix of the module docstring; benchmarks/sweep.py draws a Mix per case from wide
+    families (drift occlusions, spikes on any joint, depth-dependent noise, late-appearing bodies)."""
+    spike_rate: float = RATE_PER_10S[SPIKE] / 10.0
+    spike_m: tuple[float, float] = SPIKE_M
+    spike_frames: tuple[int, int] = SPIKE_FRAMES
+    spike_joints: tuple[str, ...] = ("Head",) + tuple(part + side for side in ("Left", "Right") for part in (
+        "Elbow", "Wrist", "Hand", "Knee", "Ankle", "Foot"))
+    occlusion_rate: float = RATE_PER_10S[OCCLUSION] / 10.0
+    occlusion_s: tuple[float, float] = OCCLUSION_S
+    modes: tuple[tuple[str, float], ...] = (("freeze", 0.5), ("collapse", 0.5))   # (mode, probability)
+    collapse: tuple[float, float] = COLLAPSE
+    drift: tuple[float, float] = (0.15, 0.35)      # share of the way to the target a drifting limb slides
+    drift_onset: tuple[int, int] = (4, 10)         # frames of its smooth onset
+    swap_rate: float = RATE_PER_10S[SWAP] / 10.0
+    swap_s: tuple[float, float] = SWAP_S
+    honesty: float = 0.5           # probability that an event's joints are reported INFERRED
+    inferred_clean: float = INFERRED_CLEAN
+    jitter_mm: float | None = None  # None: JITTER_MM per joint; else the largest joint's std, others scaled
+    depth_noise: bool = False      # noise grows with the body's distance (lateral ~ z, axial ~ z^2)
+    first: int = 0                 # the body appears at this frame (nothing is reported before)
+
+
+LEGACY = Mix()
+DEPTH_REF = 2.5    # m: the distance at which the depth-dependent noise has its nominal size
+# Occlusion modes: freeze / collapse as above; "drift-torso" slides the limb toward SpineMid (arm) or
+# SpineBase (leg), "drift-limb" each of its joints toward the same joint of the other side; both ramp in
+# with a smoothstep over the onset frames and snap back at the end (the sensor finds the limb again).
+MODES = ("freeze", "collapse", "drift-torso", "drift-limb")
+
+
+def _noise_scale(mix: Mix, truth: np.ndarray, layout: Layout) -> np.ndarray:
+    """(F, J, 3) multipliers of the unit-std AR(1) jitter: per-joint std, optionally depth-dependent."""
+    std = jitter_std(layout)
+    if mix.jitter_mm is not None:
+        std = std / std.max() * mix.jitter_mm / 1000.0
+    scale = np.broadcast_to(std[None, :, None], truth.shape).copy()
+    if mix.depth_noise:
+        z = np.nanmean(truth[:, :, 2], axis=1) / DEPTH_REF          # (F,) body depth / reference
+        scale[:, :, :2] *= z[:, None, None]
+        scale[:, :, 2] *= (z * z)[:, None]
+    return scale
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def corrupt(rng: np.random.Generator, truth: np.ndarray, t: np.ndarray, layout: Layout = KINECT_V2,
+            mix: Mix = LEGACY) -> Corruption:
+    """Corrupt `truth` (F, J, 3) metres at times `t` (F,) seconds with `mix`; see the module docstring.
+    Frames before `mix.first` carry no events (the body is not there yet)."""
     F, J = truth.shape[:2]
-    noisy = breathe(rng, truth, t, layout) + ar1_jitter(rng, F, jitter_std(layout))
+    noisy = breathe(rng, truth, t, layout) + ar1_jitter(rng, F, np.ones(J)) * _noise_scale(mix, truth, layout)
     out = noisy.copy()
     kind = np.zeros((F, J), np.int8)
     event = np.full((F, J), -1, np.int32)
     state = np.full((F, J), TRACKED, np.uint8)
     limb = limbs(layout)
-    placer = _Placer(rng, F, limb)
-    duration = F / FPS
+    placer = _Placer(rng, F, limb, mix.first)
+    duration = (F - mix.first) / FPS
     events: list[Event] = []
 
     def frames(seconds: tuple[float, float]) -> int:
@@ -178,9 +238,12 @@ def corrupt(rng: np.random.Generator, truth: np.ndarray, t: np.ndarray, layout: 
         state[span, list(ev.joints)] = INFERRED if ev.inferred else TRACKED
         events.append(ev)
 
+    def honest() -> bool:
+        return bool(rng.random() < mix.honesty)
+
     left_leg, right_leg = limb["legLeft"], limb["legRight"]
-    for _ in range(_count(rng, SWAP, duration)):
-        length = frames(SWAP_S)
+    for _ in range(_count(rng, mix.swap_rate, duration)):
+        length = frames(mix.swap_s)
         where = placer.place(length, [("legLeft", "legRight")])
         if where is None:
             continue
@@ -188,46 +251,56 @@ def corrupt(rng: np.random.Generator, truth: np.ndarray, t: np.ndarray, layout: 
         span = slice(start, start + length)
         out[span, list(left_leg)] = noisy[span, list(right_leg)]
         out[span, list(right_leg)] = noisy[span, list(left_leg)]
-        record(Event(SWAP, start, start + length, left_leg + right_leg, chosen, "", bool(rng.random() < 0.5)))
+        record(Event(SWAP, start, start + length, left_leg + right_leg, chosen, "", honest()))
 
     anchors = {"arm": ("Shoulder", "SpineMid"), "leg": ("Hip", "SpineBase")}
-    for _ in range(_count(rng, OCCLUSION, duration)):
-        length = frames(OCCLUSION_S)
+    names, weights = zip(*mix.modes)
+    cumulative = np.cumsum(weights) / np.sum(weights)
+    for _ in range(_count(rng, mix.occlusion_rate, duration)):
+        length = frames(mix.occlusion_s)
         where = placer.place(length, [(name,) for name in limb if name != "axial"])
         if where is None:
             continue
         start, (name,) = where
         part, side = name[:3], name[3:]
         joints = list(limb[name])
-        mode = "freeze" if rng.random() < 0.5 else "collapse"
+        mode = names[min(int(np.searchsorted(cumulative, rng.random(), side="right")), len(names) - 1)]
         span = slice(start, start + length)
         if mode == "freeze":
             root = layout.index(anchors[part][0] + side)
             out[span, joints] = noisy[span, root, None] + (noisy[start - 1, joints] - noisy[start - 1, root])
-        else:
+        elif mode == "collapse":
             target = noisy[span, layout.index(anchors[part][1]), None]
-            w = rng.uniform(*COLLAPSE) * np.minimum(1.0, np.arange(1, length + 1) / COLLAPSE_RAMP)
+            w = rng.uniform(*mix.collapse) * np.minimum(1.0, np.arange(1, length + 1) / COLLAPSE_RAMP)
             out[span, joints] = (1 - w[:, None, None]) * noisy[span, joints] + w[:, None, None] * target
-        record(Event(OCCLUSION, start, start + length, tuple(joints), (name,), mode, bool(rng.random() < 0.5)))
+        else:
+            other = "Right" if side == "Left" else "Left"
+            if mode == "drift-torso":
+                target = noisy[span, layout.index(anchors[part][1]), None]
+            else:
+                target = noisy[span][:, [layout.index(layout.names[k].replace(side, other)) for k in joints]]
+            onset = int(rng.integers(mix.drift_onset[0], mix.drift_onset[1] + 1))
+            w = rng.uniform(*mix.drift) * _smoothstep(np.arange(1, length + 1) / onset)
+            out[span, joints] = (1 - w[:, None, None]) * noisy[span, joints] + w[:, None, None] * target
+        record(Event(OCCLUSION, start, start + length, tuple(joints), (name,), mode, honest()))
 
-    spiky = [layout.index("Head")] + [layout.index(part + side) for side in ("Left", "Right")
-                                      for part in ("Elbow", "Wrist", "Hand", "Knee", "Ankle", "Foot")]
+    spiky = [layout.index(n) for n in mix.spike_joints]
     limb_of = {k: name for name, js in limb.items() for k in js}
-    for _ in range(_count(rng, SPIKE, duration)):
+    for _ in range(_count(rng, mix.spike_rate, duration)):
         joint = spiky[int(rng.integers(len(spiky)))]
-        length = int(rng.integers(SPIKE_FRAMES[0], SPIKE_FRAMES[1] + 1))
+        length = int(rng.integers(mix.spike_frames[0], mix.spike_frames[1] + 1))
         where = placer.place(length, [(limb_of[joint],)])
         if where is None:
             continue
         start, chosen = where
-        out[start:start + length, joint] += rng.uniform(*SPIKE_M) * _random_unit(rng)
-        record(Event(SPIKE, start, start + length, (joint,), chosen, "", bool(rng.random() < 0.5)))
+        out[start:start + length, joint] += rng.uniform(*mix.spike_m) * _random_unit(rng)
+        record(Event(SPIKE, start, start + length, (joint,), chosen, "", honest()))
 
     clean = kind == CLEAN
-    state[clean & (rng.random((F, J)) < INFERRED_CLEAN)] = INFERRED
+    state[clean & (rng.random((F, J)) < mix.inferred_clean)] = INFERRED
     return Corruption(out, state, noisy, kind, event, events)
 
 
-def _count(rng: np.random.Generator, kind: int, duration: float) -> int:
-    """How many events of `kind` to try to place in a clip of `duration` seconds."""
-    return max(1, int(rng.poisson(RATE_PER_10S[kind] * duration / 10.0)))
+def _count(rng: np.random.Generator, rate: float, duration: float) -> int:
+    """How many events to try to place at `rate` per second in `duration` seconds (at least one if rate > 0)."""
+    return max(1, int(rng.poisson(rate * duration))) if rate > 0 else 0

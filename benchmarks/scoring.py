@@ -1,7 +1,8 @@
 """Accuracy and detection scores of one method on one corrupted clip, and their pooling over clips.
 
-All scores are over the 21 modelled Kinect v2 joints (hand tips and thumbs excluded), errors in mm
-against the ground truth:
+Scores are over the scored joints (by default the 21 modelled Kinect v2 joints; benchmarks/sweep.py
+scores all 25, hand tips and thumbs included), errors in mm against the ground truth; a frame-joint whose
+truth is missing (a mocap file without finger joints) counts for nothing:
 - MPJPE and p95 error on the frame-joints an event corrupted, per kind and over all kinds; MPJPE on the
   clean frame-joints (jitter and breathing only);
 - jitter: the mean norm of the second difference of positions, mm/frame^2, at frame-joints that are
@@ -56,7 +57,8 @@ class CaseScore:
     tp: int = 0
     fp: int = 0
     fn: int = 0
-    detected: tuple = ()            # (kind, detected) per event
+    detected: tuple = ()            # (kind, detected) per scored event
+    events: tuple = ()              # the scored events, in the order of `detected`
     runs: int = 0
     runs_right: int = 0
     clean_flagged: int = 0
@@ -70,39 +72,44 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 
 def score_case(truth: np.ndarray, out: np.ndarray, corruption: Corruption, ignore: np.ndarray,
-               flagged: np.ndarray | None = None) -> CaseScore:
-    """Score `out` (F, J, 3) metres against `truth`, leaving out the frames `ignore` (F,) marks;
-    `flagged` (F, J) for methods that flag."""
-    kind = corruption.kind[:, MODELLED].astype(np.int16)
+               flagged: np.ndarray | None = None, joints: np.ndarray = MODELLED) -> CaseScore:
+    """Score `out` (F, J, 3) metres against `truth` on `joints` (indices), leaving out the frames `ignore`
+    (F,) marks; `flagged` (F, J) for methods that flag."""
+    joints = np.asarray(joints)
+    kind = corruption.kind[:, joints].astype(np.int16)
     kind[ignore] = IGNORED
-    err = 1000.0 * np.linalg.norm(out[:, MODELLED] - truth[:, MODELLED], axis=2)
+    kind[~np.isfinite(truth[:, joints]).all(axis=2)] = IGNORED
+    err = 1000.0 * np.linalg.norm(out[:, joints] - truth[:, joints], axis=2)
     clean, corrupted = kind == CLEAN, kind > CLEAN
-    second = out[2:, MODELLED] - 2.0 * out[1:-1, MODELLED] + out[:-2, MODELLED]
+    second = out[2:, joints] - 2.0 * out[1:-1, joints] + out[:-2, joints]
     steady = clean[2:] & clean[1:-1] & clean[:-2]
     jitter = 1000.0 * np.linalg.norm(second, axis=2)[steady]
-    kept = out[~ignore]
-    bone_std = 1000.0 * np.array([np.linalg.norm(kept[:, k] - kept[:, p], axis=1).std() for k, p in BONES])
+    kept, known = out[~ignore], np.isfinite(truth[~ignore]).all(axis=(0, 2))
+    bones = [(k, p) for k in joints if (p := KINECT_V2.parents[k]) >= 0 and known[k] and known[p]]
+    bone_std = 1000.0 * np.array([np.linalg.norm(kept[:, k] - kept[:, p], axis=1).std() for k, p in bones])
     score = CaseScore(err, kind, jitter, bone_std, flagged is not None)
     if flagged is None:
         return score
 
-    flag = flagged[:, MODELLED]
+    flag = flagged[:, joints]
     score.tp = int((flag & corrupted).sum())
     score.fp = int((flag & clean).sum())
     score.fn = int((~flag & corrupted).sum())
+    scored = set(joints[known[joints]].tolist())
     score.detected = tuple(
         (ev.kind, bool(flagged[max(ev.start - EVENT_SLACK, 0):ev.stop + EVENT_SLACK,
-                               [k for k in ev.joints if KINECT_V2.modelled[k]]].any()))
-        for ev in corruption.events)
-    for k in MODELLED:
+                               [k for k in ev.joints if k in scored]].any()))
+        for ev in corruption.events if any(k in scored for k in ev.joints))
+    score.events = tuple(ev for ev in corruption.events if any(k in scored for k in ev.joints))
+    for k in joints:
         for first, last in _runs(flagged[:, k] & ~ignore):
             score.runs += 1
             score.runs_right += any(first <= ev.stop - 1 + EVENT_SLACK and ev.start - EVENT_SLACK <= last
                                     and SAME_CHAIN[k, list(ev.joints)].any() for ev in corruption.events)
-    near = np.convolve(corrupted.any(axis=1), np.ones(2 * CLEAN_MARGIN + 1), mode="same") > 0
-    far = ~near & ~ignore
-    score.clean_flagged = int(flag[far].sum())
-    score.clean_total = int(flag[far].size)
+    near = np.convolve((corruption.kind != CLEAN).any(axis=1), np.ones(2 * CLEAN_MARGIN + 1), mode="same") > 0
+    calm = (~near & ~ignore)[:, None] & (kind != IGNORED)
+    score.clean_flagged = int(flag[calm].sum())
+    score.clean_total = int(calm.sum())
     return score
 
 
