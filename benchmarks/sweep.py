@@ -248,7 +248,9 @@ def run_offline(rec: Recording, settings) -> list[CorrectedFrame]:
     return correct_recording(rec, settings)[0]
 
 
-def runners(online_overrides: dict, offline_overrides: dict, methods: tuple[str, ...]) -> Runners:
+def correct_settings(online_overrides: dict, offline_overrides: dict) -> tuple[object, object]:
+    """(OnlineSettings, Settings) as `physkel correct` builds them from the default configuration, with
+    `overrides` ({field: value}) on top."""
     from physkel.service.config import load, online_settings, settings
     config = load()
     online, offline = online_settings(config), settings(config)
@@ -257,11 +259,15 @@ def runners(online_overrides: dict, offline_overrides: dict, methods: tuple[str,
         unknown = set(overrides) - {f.name for f in dataclasses.fields(base)}
         if unknown:
             raise SystemExit(f"{what}: {type(base).__name__} has no field {', '.join(sorted(unknown))}")
+    return dataclasses.replace(online, **online_overrides), dataclasses.replace(offline, **offline_overrides)
+
+
+def runners(online_overrides: dict, offline_overrides: dict, methods: tuple[str, ...]) -> Runners:
+    online, offline = correct_settings(online_overrides, offline_overrides)
     paths = clip_paths()
     legacy = [make_case(c, paths[c], 0) for c in TUNE]
     mincutoff, beta, _ = tune_one_euro(legacy)
-    return Runners(dataclasses.replace(online, **online_overrides), dataclasses.replace(offline, **offline_overrides),
-                   (mincutoff, beta), methods)
+    return Runners(online, offline, (mincutoff, beta), methods)
 
 
 # ---------------------------------------------------------------- metrics
