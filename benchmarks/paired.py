@@ -211,9 +211,9 @@ def main() -> None:
     raw = np.where((state == NOT_TRACKED)[..., None], np.nan, pk)
     fit = align(tk, raw[:, JOINTS], vicon.t, vicon.positions, vicon.quaternions)
     online, offline = correct_settings(dict(args.setting), dict(args.offline_setting))
-    outputs = {"raw": raw,
-               "online": corrected(run_online(rec, online), KINECT_V2.n_joints)[0],
-               "offline": corrected(run_offline(rec, offline), KINECT_V2.n_joints)[0]}
+    outputs, flags = {"raw": raw}, {"raw": np.zeros(raw.shape[:2], bool)}
+    outputs["online"], flags["online"] = corrected(run_online(rec, online), KINECT_V2.n_joints)
+    outputs["offline"], flags["offline"] = corrected(run_offline(rec, offline), KINECT_V2.n_joints)
     ok = fit["ok"]
     result = {"kinect": str(args.kinect), "vicon": str(args.vicon), "frames": int(ok.any(axis=1).sum()),
               "lag_s": fit["lag"], "coarse_lag_s": fit["coarse_lag"],
@@ -226,15 +226,16 @@ def main() -> None:
               "pairs": {t: list(js) for t, js in PAIRS}}
     for name, out in outputs.items():
         result[name] = score(out, fit["truth"], ok)
+        result.setdefault("repaired_share", {})[name] = float(flags[name][:, JOINTS][ok].mean())
     print(f"{args.kinect.name} vs {args.vicon.name}: {result['frames']} Kinect frames compared, lag "
           f"{fit['lag']:+.3f} s (cross-correlation {fit['coarse_lag']:+.3f} s); "
           f"registration median residual {1000 * fit['median_residual']:.1f} mm "
           f"({100 * fit['inliers']:.0f} % inliers; quaternions {result['registration']['quaternions']})")
     names = [KINECT_V2.names[j] for j in JOINTS]
-    print(f"{'method':<8} {'mean':>6} {'p99':>6}  " + " ".join(f"{n[:9]:>9}" for n in names))
+    print(f"{'method':<8} {'mean':>6} {'p99':>6} {'rep%':>5}  " + " ".join(f"{n[:9]:>9}" for n in names))
     for name in outputs:
         r = result[name]
-        print(f"{name:<8} {r['mean_mm']:6.1f} {r['p99_mm']:6.1f}  "
+        print(f"{name:<8} {r['mean_mm']:6.1f} {r['p99_mm']:6.1f} {100 * result['repaired_share'][name]:5.1f}  "
               + " ".join(f"{r['per_joint_mm'][n]:9.1f}" for n in names))
     print(f"goals: online mean <= raw + 2 mm ({result['online']['mean_mm'] - result['raw']['mean_mm']:+.1f}), "
           f"online p99 <= raw's ({result['online']['p99_mm'] - result['raw']['p99_mm']:+.1f}); offline "
