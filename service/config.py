@@ -15,7 +15,7 @@ DEFAULTS: dict = {
     "zenoh": {"mode": "peer", "listen": ["tcp/127.0.0.1:7447"], "connect": [], "multicast_scouting": False,
               "config_file": ""},
     "publish": {"congestion_control": "drop", "priority": "real_time", "express": True, "status_period": 1.0},
-    "logging": {"level": "info", "format": "json"},
+    "logging": {"level": "info", "format": "auto"},
 }
 ENV_PREFIX = "PHYSKEL_"   # PHYSKEL_<SECTION>_<KEY>=<TOML value>, e.g. PHYSKEL_SENSOR_ID='"kinect1"'
 
@@ -108,7 +108,7 @@ CHECKS = {
                 "priority": _choice("real_time", "interactive_high", "interactive_low", "data_high", "data",
                                     "data_low", "background"),
                 "express": _bool, "status_period": _number(0.1, 60.0)},
-    "logging": {"level": _choice("debug", "info", "warning", "error"), "format": _choice("json", "text")},
+    "logging": {"level": _choice("debug", "info", "warning", "error"), "format": _choice("auto", "json", "text")},
 }
 
 

@@ -84,6 +84,7 @@ class Daemon:
         self.stats = Stats()
         self.state = "starting"
         self.started = time.time()
+        self.latest: bytes | None = None      # the last published message (one reference swap per frame)
         self.source = open_source(config["sensor"]["source"])
         self.pipeline = Pipeline(online_settings(config), self.source.layout, self.sensor)
         took = warm_up(self.source.layout)
@@ -139,6 +140,11 @@ class Daemon:
                 "config": self.config, "source": self.config["sensor"]["source"]}
         query.reply(self.keys["info"], msgpack.packb(info, use_bin_type=True))
 
+    def _latest(self, query) -> None:
+        payload = self.latest
+        if payload is not None:           # before the first frame: no reply, the query just ends
+            query.reply(self.keys["latest"], payload)
+
     def _status(self, now: float) -> bytes:
         s = self.stats
         return msgpack.packb({
@@ -160,6 +166,7 @@ class Daemon:
             status = session.declare_publisher(self.keys["status"])
             token = session.liveliness().declare_token(self.keys["alive"])
             queryable = session.declare_queryable(self.keys["info"], self._info)
+            latest = session.declare_queryable(self.keys["latest"], self._latest)
             sensor = threading.Thread(target=self._sense, args=(publisher,), name="sensor", daemon=True)
             self.state = "running"
             sensor.start()
@@ -177,6 +184,7 @@ class Daemon:
                 _stop(source)
             sensor.join(JOIN_TIMEOUT)
             queryable.undeclare()
+            latest.undeclare()
             token.undeclare()
             log.info("stopped", extra={"event": "stopped", "frames": self.stats.frames})
             return 0
@@ -201,6 +209,7 @@ class Daemon:
             log.error("frame %s not published: %s", out.seq, e, extra={"event": "frame_refused"})
             return
         publisher.put(payload)
+        self.latest = payload
         t2 = time.perf_counter()
         s.arrivals.append(time.monotonic())
         s.pipeline_ms.append((t1 - t0) * 1e3)

@@ -1,4 +1,5 @@
-"""Structured logs: one JSON object per line on stderr (or plain text), with any `extra` fields."""
+"""Structured logs on stderr: human-readable text for a person at a terminal, one JSON object per line
+(with any `extra` fields) for everything else (journald, Docker, a file, a test harness)."""
 from __future__ import annotations
 
 import json
@@ -9,20 +10,45 @@ import time
 _STANDARD = set(vars(logging.makeLogRecord({}))) | {"message", "asctime"}
 
 
+def _extras(record: logging.LogRecord) -> dict:
+    return {k: v for k, v in vars(record).items() if k not in _STANDARD}
+
+
 class JsonFormatter(logging.Formatter):
     def format(self, record: logging.LogRecord) -> str:
         entry = {"ts": round(time.time(), 3), "level": record.levelname.lower(), "logger": record.name,
                  "msg": record.getMessage()}
-        entry.update({k: v for k, v in vars(record).items() if k not in _STANDARD})
+        entry.update(_extras(record))
         if record.exc_info:
             entry["error"] = self.formatException(record.exc_info)
         return json.dumps(entry, default=str)
 
 
-def setup(level: str = "info", fmt: str = "json") -> None:
+class TextFormatter(logging.Formatter):
+    """`HH:MM:SS level logger: message (key=value ...)`: the extra fields stay visible, on the same line."""
+
+    def __init__(self):
+        super().__init__("%(asctime)s %(levelname)-7s %(name)s: %(message)s", datefmt="%H:%M:%S")
+
+    def format(self, record: logging.LogRecord) -> str:
+        line = super().format(record)
+        extras = {k: v for k, v in _extras(record).items() if k != "event"}
+        if extras:
+            line += " (" + " ".join(f"{k}={v}" for k, v in extras.items()) + ")"
+        return line
+
+
+def resolve(fmt: str, stream=None) -> str:
+    """"json" or "text" for a configured format: "auto" is text when the stream is a terminal."""
+    if fmt != "auto":
+        return fmt
+    stream = sys.stderr if stream is None else stream
+    return "text" if getattr(stream, "isatty", lambda: False)() else "json"
+
+
+def setup(level: str = "info", fmt: str = "auto") -> None:
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(JsonFormatter() if fmt == "json" else
-                         logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    handler.setFormatter(JsonFormatter() if resolve(fmt) == "json" else TextFormatter())
     root = logging.getLogger()
     root.handlers[:] = [handler]
     root.setLevel(level.upper())

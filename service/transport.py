@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import json
+import threading
+from typing import Callable
 
 import zenoh
 
@@ -13,7 +15,8 @@ PRIORITIES = {"real_time": zenoh.Priority.REAL_TIME, "interactive_high": zenoh.P
 
 def keys(sensor: str) -> dict[str, str]:
     return {"frames": f"physkel/{sensor}/frames", "status": f"physkel/{sensor}/status",
-            "info": f"physkel/{sensor}/info", "alive": f"physkel/{sensor}/alive"}
+            "info": f"physkel/{sensor}/info", "alive": f"physkel/{sensor}/alive",
+            "latest": f"physkel/{sensor}/latest"}
 
 
 def session_config(zc: dict) -> zenoh.Config:
@@ -44,3 +47,32 @@ def client_config(zc: dict) -> dict:
     """[zenoh] for a command that joins a daemon's session (record, watch): it listens nowhere and, unless
     told where to connect, connects to where the local daemon listens."""
     return dict(zc, listen=[], connect=zc["connect"] or zc["listen"])
+
+
+def subscribe_frames(session: zenoh.Session, prefix: str, on_frame: Callable[[bytes], None]):
+    """Subscribe to `<prefix>/frames` (prefix `physkel/*` or `physkel/<sensor>`) and ask `<prefix>/latest`
+    once, so the first frame of every serving sensor arrives at once rather than at its next frame. The
+    answer to the query is dropped for a sensor whose live frames already arrived (never a step back).
+    `on_frame` gets protocol-v1 payloads, on Zenoh's threads. Returns the subscriber (undeclare it)."""
+    lock = threading.Lock()
+    live: set[str] = set()
+
+    def sensor_of(key: str) -> str:
+        return key.split("/")[1] if key.count("/") >= 2 else key
+
+    def on_sample(sample) -> None:
+        with lock:
+            live.add(sensor_of(str(sample.key_expr)))
+        on_frame(bytes(sample.payload))
+
+    def on_reply(reply) -> None:
+        if reply.ok is None:
+            return
+        with lock:
+            fresh = sensor_of(str(reply.ok.key_expr)) not in live
+        if fresh:
+            on_frame(bytes(reply.ok.payload))
+
+    subscriber = session.declare_subscriber(f"{prefix}/frames", on_sample)
+    session.get(f"{prefix}/latest", on_reply)
+    return subscriber
