@@ -52,52 +52,37 @@ def _config(args: argparse.Namespace, service: bool = False) -> dict:
     return config
 
 
-def read_input(path: str):
-    """Any recording we read: the project's own (re-processed from `raw`) or a sensor/mocap format."""
-    from physkel.drivers.files import read_recording
-    from physkel.service.recording import is_physkel_recording, to_input_recording
-
-    return to_input_recording(path) if is_physkel_recording(path) else read_recording(path)
-
-
 def _correct(args: argparse.Namespace) -> int:
-    from physkel.service.recording import RecordingWriter
-    from physkel.dynamics.offline import correct_recording
-    from physkel.service.config import settings
+    """One file as before (exit 2 with one line if it is bad); several files or a folder as a batch into
+    the folder -o (exit 1 if any file was skipped, 0 if all were written)."""
+    from physkel.service import batch
 
     config = _config(args)
-    t0 = time.perf_counter()
-    rec = read_input(args.input)
-    t1 = time.perf_counter()
-    _progress(f"read {len(rec.frames)} frames ({rec.layout}) from {args.input} in {t1 - t0:.2f} s")
-    if args.mode == "online":
-        from physkel.dynamics.frames import REPAIRED
-        from physkel.dynamics.online import Pipeline
-        from physkel.service.config import online_settings
-
-        frames = Pipeline(online_settings(config), rec.layout, rec.sensor).run(rec)
-        repaired = sum(int((b.state == REPAIRED).sum()) for f in frames for b in f.bodies)
-        summary = f"{repaired} repaired joint-frames (online, causal: what the service publishes)"
-    else:
-        frames, results, how = correct_recording(rec, settings(config))
-        summary = f"{sum(len(r.intervals) for r in results)} repaired intervals; gravity: {how}"
-    t2 = time.perf_counter()
-    _progress(f"corrected in {t2 - t1:.2f} s: {summary}")
-    step = max(len(frames) // 10, 1)
-    with RecordingWriter(args.output, rec.layout, rec.sensor, str(args.input), config) as out:
-        for i, frame in enumerate(frames):
-            out.write(frame, validated=args.mode == "offline")   # offline checked every frame at once
-            if len(frames) > 50_000 and i % step == step - 1:
-                _progress(f"writing {100 * (i + 1) // len(frames)}%")
-    t3 = time.perf_counter()
-    _progress(f"wrote {len(frames)} frames to {args.output} in {t3 - t2:.2f} s "
-              f"({len(frames) / (t3 - t0):,.0f} frames/s overall)")
-    return 0
+    out = Path(args.output)
+    if len(args.input) == 1 and not Path(args.input[0]).is_dir() and not out.is_dir():
+        t0 = time.perf_counter()
+        r = batch.correct_file(args.input[0], out, config, args.mode, note=_progress)
+        _progress(f"wrote {r.frames} frames to {out} in {r.write_s:.2f} s "
+                  f"({r.frames / (time.perf_counter() - t0):,.0f} frames/s overall)")
+        return 0
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"-o {out}: several inputs need a folder to write into, and this is a file")
+    files = batch.expand(args.input)
+    if not files:
+        raise ValueError(f"no files to correct in {' '.join(args.input)}")
+    if args.jobs is not None and args.jobs < 1:
+        raise ValueError(f"--jobs {args.jobs}: expected 1 or more")
+    jobs = max(1, min(args.jobs or os.cpu_count() or 1, len(files)))
+    summary = batch.run(files, out, config, args.mode, jobs)
+    _progress(batch.describe(summary, args.mode, jobs))
+    return 1 if summary.failed else 0
 
 
 def _analyze(args: argparse.Namespace) -> int:
     from physkel.service.config import settings
     from physkel.service.report import write_report
+
+    from physkel.service.batch import read_input
 
     config = _config(args)
     rec = read_input(args.input)
@@ -199,10 +184,16 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--alpha", type=float, help="detector threshold: mean + alpha * std")
         p.add_argument("--config", help="TOML configuration file (see config/default.toml)")
 
-    p = sub.add_parser("correct", help="detect and repair a recording; write a physkel recording")
-    p.add_argument("input", help="recording: NTU .skeleton, LabanotationSuite/PRECOG .csv, MSR Action3D, "
-                                 "BVH, or a physkel recording")
-    p.add_argument("-o", "--output", required=True, help="physkel recording to write")
+    p = sub.add_parser("correct", help="detect and repair recordings; write physkel recordings",
+                       epilog="exit status: 0 every file written; 1 some files skipped (each named on one line, "
+                              "the others written); 2 bad options or configuration, or a single input file "
+                              "that cannot be read")
+    p.add_argument("input", nargs="+", help="recordings or folders of them: NTU .skeleton, LabanotationSuite/"
+                                            "PRECOG .csv, MSR Action3D, BVH, or physkel recordings")
+    p.add_argument("-o", "--output", required=True,
+                   help="physkel recording to write; with several inputs or a folder, the folder to write "
+                        "<name>.physkel files into")
+    p.add_argument("-j", "--jobs", type=int, help="files corrected in parallel (default: the number of cores)")
     p.add_argument("--mode", choices=["offline", "online"], default="offline")
     body_options(p)
     p.set_defaults(run=_correct)

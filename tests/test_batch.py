@@ -1,0 +1,86 @@
+"""`physkel correct` on a folder: real shared recordings of four formats plus one bad file, two worker
+processes; every good file written and complete, the bad one named on one line and skipped, exit 1, and
+the end summary counts what was done."""
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from physkel.drivers.files import read_recording
+from physkel.service.recording import read_physkel_recording
+
+from service_helpers import REPO
+
+DATA = REPO.parent / "shared" / "data"
+SHARED = ["kinect_v2/labanotation/Ges01_wavehand.csv", "kinect_v2/labanotation/Ges02_balancinghands.csv",
+          "kinect_v1/precog/Seq2_1.csv", "kinect_v1/msraction3d/a13_s01_e01_skeleton3D.txt",
+          "kinect_v2/ntu/S003C001P015R001A034.skeleton"]    # research-only files: read in place, not copied
+
+
+def test_a_folder_in_parallel_with_a_bad_file_reported_and_skipped(tmp_path):
+    if not all((DATA / name).exists() for name in SHARED):
+        pytest.skip(f"shared recordings not found under {DATA}")
+    folder = tmp_path / "in"
+    folder.mkdir()
+    for name in SHARED:
+        (folder / Path(name).name).symlink_to(DATA / name)
+    bad = folder / "broken.csv"
+    bad.write_text((DATA / SHARED[0]).read_text()[:4000] + "garbage,1,2\n")
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "physkel", "correct", folder, "-o", out, "--jobs", "2"],
+                          cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    skipped = [line for line in lines if "skipped" in line and str(bad) in line]
+    assert len(skipped) == 1 and "line" in skipped[0], proc.stderr      # names the file and the line
+    assert not (out / "broken.physkel").exists()
+    frames = 0
+    for name in SHARED:
+        source = read_recording(DATA / name)
+        header, written = read_physkel_recording(out / f"{Path(name).stem}.physkel")
+        assert header["layout"] == source.layout and len(written) == len(source.frames)
+        frames += len(written)
+    summary = re.search(r"corrected (\d+) of (\d+) files: ([\d,]+) frames, (\d+) repaired intervals", lines[-1])
+    assert summary, lines[-1]
+    assert (int(summary[1]), int(summary[2])) == (len(SHARED), len(SHARED) + 1)
+    assert int(summary[3].replace(",", "")) == frames
+    assert "1 skipped" in lines[-1] and "2 jobs" in lines[-1]
+    assert "\r" not in proc.stderr                     # stderr is not a terminal: no progress bar
+
+
+def test_one_file_keeps_its_single_file_behaviour_and_jobs_must_be_positive(tmp_path):
+    fixture = REPO / "tests/fixtures/precog/Seq1_1_cut.csv"
+    out = tmp_path / "one.physkel"
+    proc = subprocess.run([sys.executable, "-m", "physkel", "correct", fixture, "-o", out], cwd=REPO,
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0 and out.is_file(), proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "physkel", "correct", fixture, fixture, "-o", tmp_path / "d",
+                           "--jobs", "0"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "--jobs 0" in proc.stderr
+
+
+def test_a_terminal_gets_a_progress_bar_and_equal_names_do_not_overwrite(tmp_path):
+    import os
+    import pty
+
+    fixture = REPO / "tests/fixtures/precog/Seq1_1_cut.csv"
+    master, slave = pty.openpty()
+    proc = subprocess.run([sys.executable, "-m", "physkel", "correct", fixture, fixture, "-o", tmp_path / "d",
+                           "--jobs", "1"], cwd=REPO, stderr=slave, timeout=240)
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:          # EIO: the process is gone and everything was read
+            break
+        if not chunk:
+            break
+        seen += chunk
+    os.close(master)
+    text = seen.decode()
+    assert proc.returncode == 0, text
+    assert "\r\x1b[K[" in text and "2/2 files" in text and "corrected 2 of 2 files" in text
+    assert (tmp_path / "d/Seq1_1_cut.physkel").is_file() and (tmp_path / "d/Seq1_1_cut-2.physkel").is_file()
