@@ -57,13 +57,16 @@ class CorrectedBody:
     both (J, 3) float32 metres in layout order; `state` (J,) uint8 VALID / INFERRED_VALID / REPAIRED /
     HELD; `torque` (J,) float32 N m, the norm of the torque of the bone ending at each joint (0 where
     there is none); `track` (J,) uint8, the sensor's own tracking state, kept so that a recording can be
-    re-processed exactly (None if unknown)."""
+    re-processed exactly (None if unknown); `threshold` (J,) float32 N m, the online detector's torque
+    threshold each joint was judged against in this frame, 0 where it was not judged (None if unknown:
+    offline results)."""
     id: int
     joints: np.ndarray
     raw: np.ndarray
     state: np.ndarray
     torque: np.ndarray
     track: np.ndarray | None = None
+    threshold: np.ndarray | None = None
 
 
 @dataclass(slots=True)

@@ -83,6 +83,7 @@ class BodyState:
         self.last_seen = -np.inf
         self.last_good = np.zeros((layout.n_joints, 3))   # hold-last for joints missing while calibrating
         self.kernel: BodyKernel | None = None
+        self.threshold = np.zeros(layout.n_joints)   # torque thresholds of the last frame (0: not judged)
         self.model = None
 
     def _build(self, sensor_gravity: np.ndarray | None) -> None:
@@ -122,6 +123,7 @@ class BodyState:
             floor=self._floors(model, Data(model)), q_sim=model.neutral(), q_out=model.neutral(), offsets=offsets)
         self.joints, self.out_state, self.out_torque = (arrays["joints_out"], arrays["state_out"],
                                                         arrays["torque_out"])
+        self.threshold = arrays["threshold_out"]
 
     def _floors(self, model, data) -> np.ndarray:
         """Lowest thresholds (2J,): torque, torque_floor times the static load of each bone (g times the
@@ -198,7 +200,8 @@ class Pipeline:
                 state = self.bodies[body.id] = BodyState(self.layout, body.id, self.settings)
                 joints, st, torque = state.step(frame.t, body, self.sensor_gravity)
             out.append(CorrectedBody(body.id, joints.astype(np.float32), np.asarray(body.positions, np.float32),
-                                     st.copy(), torque.astype(np.float32), np.asarray(body.state, np.uint8)))
+                                     st.copy(), torque.astype(np.float32), np.asarray(body.state, np.uint8),
+                                     threshold=state.threshold.astype(np.float32)))
         for bid in [b for b, s in self.bodies.items() if frame.t - s.last_seen > self.settings.forget]:
             del self.bodies[bid]
         result = CorrectedFrame(self.seq, frame.t, self.layout.name, self.sensor, tuple(out))

@@ -97,6 +97,7 @@ FIELDS = (
     Field("offsets", ("J", 3), F8, STATE, "last measured offset of each unmodelled joint from its parent"),
     Field("state_out", ("J",), U1, STATE, "published joint states (dynamics.frames VALID ... HELD)"),
     Field("torque_out", ("J",), F8, STATE, "published torque norms"),
+    Field("threshold_out", ("J",), F8, STATE, "torque threshold each joint was judged against (0: not judged)"),
     Field("counters", (2,), I8, STATE, "frames in the history, frames processed"),
     # kernel scratch (dynamics.kernels, dynamics.ik)
     Field("E", ("nb", 3, 3), F8, SCRATCH, "Xup rotations"),

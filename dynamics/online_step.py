@@ -180,8 +180,8 @@ def detect(s, judged):
     """Flags on the measurement: a joint's torque norm over its rolling window's mean + alpha std (and the
     floor) flags it, an acceleration norm over its own threshold marks it anomalous; a joint with no data,
     or measured far off its bone's length, is a cause by itself. Norms go to s.norms: torque [:J],
-    acceleration [J:2J], and both as the window will take them [2J:]. Returns whether anything was
-    flagged."""
+    acceleration [J:2J], and both as the window will take them [2J:]; each joint's torque threshold to
+    s.threshold_out (0 where not judged). Returns whether anything was flagged."""
     tau, a_m, norm_n = s.tau, s.a_m, s.norms
     bone_joint, bone_parent, modelled, held = s.bone_joint, s.bone_parent, s.modelled, s.held
     anom, cause, rep, flag = s.anom, s.cause, s.rep, s.flag
@@ -202,9 +202,11 @@ def detect(s, judged):
     norm_n[root] = np.sqrt(tau[0] ** 2 + tau[1] ** 2 + tau[2] ** 2)
     norm_n[J + root] = np.sqrt(a_m[0] ** 2 + a_m[1] ** 2 + a_m[2] ** 2 + a_m[3] ** 2 + a_m[4] ** 2 + a_m[5] ** 2)
     min_window = cfg[C_MIN_WINDOW]
+    thr_out = s.threshold_out
     for k in range(J):
         norm_n[2 * J + k] = norm_n[k]           # what the window will take: winsorised at the thresholds
         norm_n[3 * J + k] = norm_n[J + k]
+        thr_out[k] = 0.0
         if not modelled[k]:
             continue
         if held[k]:
@@ -215,6 +217,7 @@ def detect(s, judged):
             thr_a = max(_threshold(win_sums, win_count, k, 2, alpha), floor[J + k])
             flag[k] = norm_n[k] > thr_n
             anom[k] = norm_n[J + k] > thr_a
+            thr_out[k] = thr_n
             norm_n[2 * J + k] = min(norm_n[k], thr_n)
             norm_n[3 * J + k] = min(norm_n[J + k], thr_a)
     # Bones do not stretch: a joint measured far off its bone's length has jumped (also along the bone,

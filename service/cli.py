@@ -117,6 +117,19 @@ def _watch(args: argparse.Namespace) -> int:
     return watch(_config(args, service=True), args.key, args.duration)
 
 
+def _view(args: argparse.Namespace) -> int:
+    from physkel.service.config import _sensor_id
+    from physkel.service.view.server import parse_http, view
+
+    parse_http(args.http)                       # a bad --http is one line before anything starts
+    if args.view_sensor != "*":
+        try:
+            _sensor_id(args.view_sensor)
+        except ValueError as e:
+            raise ValueError(f"--sensor-id: {e}") from None
+    return view(_config(args, service=True), args.view_sensor, args.http)
+
+
 def describe_sensors() -> list[str]:
     """One line per supported sensor on the USB bus (what opens it, what is missing), then OpenNI2's view."""
     from physkel.drivers import usb as usb_driver
@@ -235,6 +248,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     zenoh_options(p)
     p.set_defaults(run=_watch)
+
+    p = sub.add_parser("view", help="web page of the live skeletons (3D, raw beside corrected, torques, status)")
+    p.add_argument("--sensor-id", dest="view_sensor", default="*", help="sensor to show (default: every one)")
+    p.add_argument("--http", default="127.0.0.1:8080", metavar="HOST:PORT",
+                   help="where the page is served (default 127.0.0.1:8080: this machine only)")
+    zenoh_options(p)
+    p.set_defaults(run=_view)
     return parser
 
 

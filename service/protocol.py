@@ -54,6 +54,9 @@ def encode_frame(frame: CorrectedFrame, tracks: Sequence[np.ndarray | None] | No
         track = b.track if tracks is None else tracks[i]
         if track is not None:
             body["track"] = _blob(track, "u1", (n,), f"{where}.track", top=TRACKED if check else None)
+        if b.threshold is not None:
+            body["threshold"] = _blob(b.threshold, "<f4", (n,), f"{where}.threshold", finite=check,
+                                      body_id=body_id)
         bodies.append(body)
     message = {"v": VERSION, "sensor": frame.sensor, "seq": int(frame.seq), "t": float(frame.t),
                "layout": frame.layout, "bodies": bodies}
@@ -88,7 +91,8 @@ def parse_frame(m: Any) -> tuple[CorrectedFrame, tuple[np.ndarray | None, ...]]:
             joints=_array(b, "joints", "<f4", (n, 3), where, finite=True),
             raw=_array(b, "raw", "<f4", (n, 3), where),
             state=_array(b, "state", "u1", (n,), where, top=HELD),
-            torque=_array(b, "torque", "<f4", (n,), where, finite=True)))
+            torque=_array(b, "torque", "<f4", (n,), where, finite=True),
+            threshold=_array(b, "threshold", "<f4", (n,), where, finite=True) if "threshold" in b else None))
         tracks.append(_array(b, "track", "u1", (n,), where, top=TRACKED) if "track" in b else None)
     frame = CorrectedFrame(seq=_field(m, "seq", int), t=t, layout=layout, sensor=_field(m, "sensor", str),
                            bodies=tuple(bodies))

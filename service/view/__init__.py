@@ -1,0 +1,1 @@
+"""`physkel view`: the live web viewer (server.py) and the page it serves (static/)."""
