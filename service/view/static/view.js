@@ -21,7 +21,8 @@ const sensors = new Map();     // name -> { info, status, frame, latency: [], ar
 let shown = null;
 let socketState = "connecting";
 // For tests and curious users: what the last draw put where (CSS pixels of the scene canvas).
-window.physkelView = { frames: 0, joints: [], raw: [] };
+// `paused` (the space bar) freezes the picture while frames keep arriving.
+window.physkelView = { frames: 0, joints: [], raw: [], paused: false };
 
 function sensorEntry(name) {
   if (!sensors.has(name)) {
@@ -50,6 +51,8 @@ function decodeFrame(buffer) {
 }
 
 function onFrame(m) {
+  window.physkelView.frames += 1;
+  if (window.physkelView.paused) return;
   const s = sensorEntry(m.sensor);
   const now = Date.now() / 1000;
   s.frame = m;
@@ -67,7 +70,6 @@ function onFrame(m) {
     h.seen = now;
   }
   for (const [id, h] of s.history) if (now - h.seen > 5) s.history.delete(id);
-  window.physkelView.frames += 1;
   draw();
 }
 
@@ -213,7 +215,7 @@ function drawStrips() {
   const names = s.info && s.info.layout === frame.layout ? s.info.joints : null;
   ctx.fillStyle = "#aab4bf";
   ctx.fillText(`torque per joint, body ${body.id.slice(-6)} (N m; root: N)`, 8, 14);
-  const left = 96, right = w - 64, len = hist ? hist.torque.length : 0;
+  const left = 104, right = w - 8, len = hist ? hist.torque.length : 0;
   for (let k = 0; k < n; k++) {
     const top = 20 + k * row, bottom = top + row - 4;
     let peak = 1e-6;
@@ -224,7 +226,7 @@ function drawStrips() {
     const xOf = i => left + (right - left) * (i + HISTORY - len) / (HISTORY - 1);
     ctx.fillStyle = "#161c22"; ctx.fillRect(left, top, right - left, bottom - top);
     ctx.fillStyle = STATE_COLOURS[body.state[k]] || "#fff";
-    ctx.fillText(names ? names[k] : `joint ${k}`, 6, bottom - 5);
+    ctx.fillText(names ? names[k] : `joint ${k}`, 6, bottom - 11);
     if (hist && hist.threshold[len - 1]) {
       ctx.strokeStyle = "#c9cfd6"; ctx.setLineDash([4, 3]); ctx.lineWidth = 1; ctx.beginPath();
       let started = false;
@@ -242,8 +244,9 @@ function drawStrips() {
       ctx.stroke();
     }
     const thr = body.threshold ? body.threshold[k] : 0;
-    ctx.fillStyle = "#aab4bf";
-    ctx.fillText(`${body.torque[k].toFixed(1)}${thr > 0 ? " / " + thr.toFixed(0) : ""}`, right + 4, bottom - 5);
+    const num = v => (v < 10 ? v.toFixed(1) : v.toFixed(0));
+    ctx.fillStyle = "#7f8a96";
+    ctx.fillText(`${num(body.torque[k])}${thr > 0 ? " / " + num(thr) : ""}`, 6, bottom);
   }
 }
 
@@ -293,6 +296,9 @@ scene.addEventListener("wheel", e => {
 }, { passive: false });
 scene.addEventListener("dblclick", () => { Object.assign(camera, { yaw: 0.5, pitch: 0.3, dist: 4.5 }); drawScene(); });
 window.addEventListener("resize", draw);
+window.addEventListener("keydown", e => {
+  if (e.code === "Space") { e.preventDefault(); window.physkelView.paused = !window.physkelView.paused; }
+});
 
 draw();
 connect();
