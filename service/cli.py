@@ -130,6 +130,19 @@ def _view(args: argparse.Namespace) -> int:
     return view(_config(args, service=True), args.view_sensor, args.http)
 
 
+def _bridge(args: argparse.Namespace) -> int:
+    from physkel.service.bridges import runner
+
+    return runner(args.bridge)(_config(args, service=True), args)
+
+
+def bridge_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sensor-id", help="sensor whose frames to bridge (default: the config's)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint of the daemon or a router (default: where a local daemon listens)")
+    p.add_argument("--config", help="TOML configuration file (see config/default.toml)")
+
+
 def describe_sensors() -> list[str]:
     """One line per supported sensor on the USB bus (what opens it, what is missing), then OpenNI2's view."""
     from physkel.drivers import usb as usb_driver
@@ -255,6 +268,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the page is served (default 127.0.0.1:8080: this machine only)")
     zenoh_options(p)
     p.set_defaults(run=_view)
+
+    from physkel.service.bridges import add_parsers
+
+    p = sub.add_parser("bridge", help="send the corrected skeletons on to other ecosystems (ROS 2, ...)")
+    add_parsers(p.add_subparsers(dest="bridge", required=True, metavar="KIND"), _bridge, bridge_options)
     return parser
 
 

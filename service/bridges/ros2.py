@@ -1,0 +1,154 @@
+"""`physkel bridge ros2`: the corrected skeletons as ROS 2 messages, CDR-serialised by rosbags' typestore
+(ROS 2 Humble's message definitions, unchanged in Jazzy for these types) and put on the Zenoh keys that
+zenoh-bridge-ros2dds maps to ROS topics: the topic name without its leading slash (prefixed by the
+bridge's namespace, if it runs with one). The payload is what DDS carries: the 4-byte CDR encapsulation
+header, then the little-endian CDR body.
+
+- `body_tracking_data`: visualization_msgs/MarkerArray, one sphere per joint, marker id = body index * 100
+  + joint as the Azure Kinect ROS driver numbers them, coloured by state (repaired joints larger), with a
+  short lifetime so that a body that leaves disappears from RViz.
+- `tf`: tf2_msgs/TFMessage, one transform per joint from `--frame-id` to `body<index>/<JointName>`, rotated
+  by the frame's `orient` when the daemon sends it, else the identity.
+
+Positions stay in the sensor's camera frame (Kinect: x to the sensor's left, y up, z out of the lens); a
+static transform places that frame in a robot's (docs/clients.md). Stamps are the Unix time the frame
+reached the daemon (`wall`), else this bridge's clock, and never go back (TF rejects that)."""
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from functools import cache
+
+import msgpack
+import numpy as np
+
+from physkel.dynamics.layouts import get_layout
+from physkel.service import transport
+from physkel.service.protocol import parse_frame
+
+log = logging.getLogger("physkel.bridge.ros2")
+MARKER_ARRAY, TF_MESSAGE = "visualization_msgs/msg/MarkerArray", "tf2_msgs/msg/TFMessage"
+# RGBA per state: valid, inferred but plausible, repaired, held (as the web viewer)
+COLOURS = ((0.25, 0.75, 0.37, 1.0), (0.88, 0.75, 0.25, 1.0), (1.0, 0.23, 0.23, 1.0), (0.35, 0.55, 1.0, 1.0))
+SPHERE = 0.05           # m: marker diameter (repaired joints: 1.6 times)
+LIFETIME_NS = 250_000_000   # a marker not refreshed within 0.25 s vanishes (the Azure Kinect driver's choice)
+
+
+@cache
+def typestore():
+    """rosbags' ROS 2 Humble typestore (loaded on first use: the rest of the CLI need not pay for it)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+def options(p) -> None:
+    p.add_argument("--frame-id", default="kinect0_camera",
+                   help="TF frame the positions are in: the sensor's camera frame (default %(default)s)")
+    p.add_argument("--namespace", default="",
+                   help="the ROS namespace zenoh-bridge-ros2dds runs with, if any (its keys are prefixed with it)")
+
+
+def keys(namespace: str) -> dict[str, str]:
+    prefix = namespace.strip("/")
+    return {topic: f"{prefix}/{topic}" if prefix else topic for topic in ("body_tracking_data", "tf")}
+
+
+class Messages:
+    """Builds the two messages of a frame; stamps kept strictly increasing."""
+
+    def __init__(self, frame_id: str):
+        if not frame_id or frame_id.startswith("/"):
+            raise ValueError(f"--frame-id {frame_id!r}: expected a TF frame name without a leading slash")
+        self.frame_id = frame_id
+        self.last_ns = 0
+        self.types = typestore()
+        T = self.types.types
+        self.quiet = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
+
+    def stamp(self, wall: float | None) -> object:
+        ns = max(int((time.time() if wall is None else wall) * 1e9), self.last_ns + 1)
+        self.last_ns = ns
+        return self.types.types["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def build(self, frame, wall: float | None) -> tuple[bytes, bytes]:
+        T = self.types.types
+        lay = get_layout(frame.layout)
+        stamp = self.stamp(wall)
+        header = T["std_msgs/msg/Header"](stamp=stamp, frame_id=self.frame_id)
+        Point, Quaternion, Vector3 = T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"], \
+            T["geometry_msgs/msg/Vector3"]
+        markers, transforms = [], []
+        for index, body in enumerate(frame.bodies):
+            orient = getattr(body, "orient", None)
+            for k in range(lay.n_joints):
+                x, y, z = (float(c) for c in body.joints[k])
+                state = int(body.state[k])
+                size = SPHERE * (1.6 if state == 2 else 1.0)
+                markers.append(self._marker(header, index * 100 + k, Point(x=x, y=y, z=z), size,
+                                            COLOURS[state] if state < len(COLOURS) else (1.0, 1.0, 1.0, 1.0)))
+                rotation = self.quiet if orient is None else Quaternion(
+                    x=float(orient[k, 0]), y=float(orient[k, 1]), z=float(orient[k, 2]), w=float(orient[k, 3]))
+                transforms.append(T["geometry_msgs/msg/TransformStamped"](
+                    header=header, child_frame_id=f"body{index}/{lay.names[k]}",
+                    transform=T["geometry_msgs/msg/Transform"](translation=Vector3(x=x, y=y, z=z),
+                                                               rotation=rotation)))
+        marker_array = self.types.serialize_cdr(T[MARKER_ARRAY](markers=markers), MARKER_ARRAY)
+        tf = self.types.serialize_cdr(T[TF_MESSAGE](transforms=transforms), TF_MESSAGE)
+        return bytes(marker_array), bytes(tf)
+
+    def _marker(self, header, marker_id: int, position, size: float, rgba) -> object:
+        T = self.types.types
+        M = T["visualization_msgs/msg/Marker"]
+        return M(header=header, ns="physkel", id=marker_id, type=M.SPHERE, action=M.ADD,
+                 pose=T["geometry_msgs/msg/Pose"](position=position, orientation=self.quiet),
+                 scale=T["geometry_msgs/msg/Vector3"](x=size, y=size, z=size),
+                 color=T["std_msgs/msg/ColorRGBA"](r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
+                 lifetime=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=LIFETIME_NS), frame_locked=False,
+                 points=[], colors=[], texture_resource="",
+                 texture=T["sensor_msgs/msg/CompressedImage"](
+                     header=T["std_msgs/msg/Header"](stamp=header.stamp, frame_id=""), format="",
+                     data=np.zeros(0, np.uint8)),
+                 uv_coordinates=[], text="", mesh_resource="",
+                 mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
+                 mesh_use_embedded_materials=False)
+
+
+def run(config: dict, args) -> int:
+    """Subscribe to the sensor's frames (the latest one at once), publish both messages per frame, until
+    SIGTERM/SIGINT."""
+    messages = Messages(args.frame_id)
+    out = keys(args.namespace)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    lock = threading.Lock()
+    session = transport.open_session(transport.client_config(config["zenoh"]))
+    try:
+        pubs = {topic: session.declare_publisher(key) for topic, key in out.items()}
+
+        def on_frame(payload: bytes) -> None:
+            try:
+                m = msgpack.unpackb(payload, raw=False)
+                frame, _ = parse_frame(m)
+            except (ValueError, msgpack.UnpackException) as e:     # ProtocolError is a ValueError
+                log.warning("frame skipped: %s", e, extra={"event": "skipped"})
+                return
+            wall = m.get("wall") if isinstance(m.get("wall"), float) else None
+            with lock:                      # Zenoh may call back from several threads: stamps stay ordered
+                markers, tf = messages.build(frame, wall)
+                pubs["body_tracking_data"].put(markers)
+                pubs["tf"].put(tf)
+
+        sub = transport.subscribe_frames(session, f"physkel/{config['sensor']['id']}", on_frame)
+        log.info("bridging to ROS 2", extra={"event": "bridging", "keys": out, "frame_id": args.frame_id,
+                                             "sensor": config["sensor"]["id"]})
+        stop.wait()
+        sub.undeclare()
+        for pub in pubs.values():
+            pub.undeclare()
+    finally:
+        session.close()
+    return 0
