@@ -185,9 +185,10 @@ def run(files: list[Path], outdir: Path, config: dict, mode: str, jobs: int | No
         for src, dst in zip(files, targets):
             account(src, _job(src, dst, config, mode))
     else:
-        # spawn, not fork: a fresh interpreter per worker, whatever threads this process holds
-        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            pending = {pool.submit(_job, src, dst, config, mode): src for src, dst in zip(files, targets)}
+        with ProcessPoolExecutor(jobs, mp_context=_context()) as pool:
+            # the largest first, so that no worker is left with a long file at the end
+            order = sorted(zip(files, targets), key=lambda ft: -_size(ft[0]))
+            pending = {pool.submit(_job, src, dst, config, mode): src for src, dst in order}
             while pending:
                 done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
                 for future in done:
@@ -196,6 +197,26 @@ def run(files: list[Path], outdir: Path, config: dict, mode: str, jobs: int | No
     progress.close()
     summary.seconds = time.monotonic() - t0
     return summary
+
+
+def _context():
+    """fork where there is one, with the readers and kernels imported here first, so that workers start
+    at once instead of importing numba and loading the kernels each (2-3 s per worker on a busy 2-core
+    machine); this process runs no threads of its own that fork could break. Else spawn."""
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    import physkel.drivers.files  # noqa: F401 - imported for the workers
+    import physkel.dynamics.offline  # noqa: F401
+    import physkel.dynamics.online  # noqa: F401
+    import physkel.service.recording  # noqa: F401
+    return multiprocessing.get_context("fork")
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
 
 
 def describe(s: Summary, mode: str, jobs: int) -> str:
