@@ -2,7 +2,11 @@
 reported and skipped): wall time with --jobs 1 and --jobs N, and the speed-up, measured in the same run.
 The folder holds symlinks: research-only files are read in place, never copied.
 
-    python benchmarks/batch.py [--jobs 2] [--mode offline|online]
+    python benchmarks/batch.py [--jobs 2] [--mode offline|online] [--copies 1]
+
+The shared recordings are short (5,822 frames in all: seconds of work), so process start-up weighs on the
+ratio; `--copies N` puts each recording in the folder N times, for a batch long enough to show the
+throughput of N workers.
 """
 from __future__ import annotations
 
@@ -45,6 +49,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--mode", choices=["offline", "online"], default="offline")
+    ap.add_argument("--copies", type=int, default=1, help="each recording this many times in the folder")
     args = ap.parse_args()
     files = recordings()
     if not files:
@@ -52,11 +57,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "in"
         folder.mkdir()
-        for i, path in enumerate(files):
-            (folder / f"{i:02d}_{path.name}").symlink_to(path)
+        for copy in range(args.copies):
+            for i, path in enumerate(files):
+                (folder / f"{copy:02d}_{i:02d}_{path.name}").symlink_to(path)
         (folder / "zz_broken.csv").write_text(files[0].read_text()[:3000] + "garbage,1,2\n"
                                               if files[0].suffix == ".csv" else "not a recording\n")
-        print(f"{len(files)} shared recordings + 1 bad file, mode {args.mode}")
+        print(f"{len(files)} shared recordings x {args.copies} + 1 bad file, mode {args.mode}")
         results = {}
         for jobs in (1, args.jobs):
             took, summary, code = run(folder, Path(tmp) / f"out{jobs}", jobs, args.mode)
