@@ -415,7 +415,7 @@ def check_cli(case: SweepCase, run: Runners) -> dict[str, float]:
     """Write `case` as a physkel recording, run `python -m physkel correct` on it in both modes and the
     in-process runners on the same file as read back; max |difference| of the corrected joints (mm) per mode.
     Only valid with no --setting overrides (the command uses the default configuration)."""
-    from physkel.service.cli import read_input
+    from physkel.service.batch import read_input
     from physkel.service.config import load
     from physkel.service.recording import RecordingWriter, read_physkel_recording
 
