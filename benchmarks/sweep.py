@@ -39,9 +39,9 @@ import numpy as np
 
 from benchmarks.accuracy import (BODY, DCUTOFF, TUNE, clip_paths, corrected, labelled_interpolation, make_case,
                                  place_in_camera, truth_glitches, tune_one_euro)
-from benchmarks.corrupt import CLEAN, FPS, KIND_NAMES, SPIKE, Corruption, Mix, corrupt
+from benchmarks.corrupt import FPS, KIND_NAMES, SPIKE, Corruption, Mix, corrupt
 from benchmarks.filters import HOLT_PRESETS, holt, one_euro
-from benchmarks.scoring import CaseScore, score_case, summarize
+from benchmarks.scoring import score_case, summarize
 from physkel.drivers.files import read_recording
 from physkel.dynamics.frames import NOT_TRACKED, Body, CorrectedBody, CorrectedFrame, Frame, Recording
 from physkel.dynamics.layouts import KINECT_V2
@@ -308,7 +308,7 @@ class CaseResult:
     events: dict
     metrics: dict                    # method -> case_metrics
     scores: dict = field(repr=False)  # method -> CaseScore
-    spike_hits: list = field(default_factory=list)   # (method, joint group, detected)
+    spike_hits: list = field(default_factory=list)   # (method, spiked joint, detected)
     seconds: dict = field(default_factory=dict)
 
 
@@ -323,7 +323,7 @@ def evaluate_case(case: SweepCase, run: Runners) -> CaseResult:
     best = min(summaries[f]["all_mpjpe"] for f in FILTERS)
     for m in metrics.values():
         m["vs_best"] = m["all_mm"] / best if best > 0 else float("nan")
-    hits = [(name, GROUP_OF[ev.joints[0]], hit) for name, s in scores.items() if s.flags
+    hits = [(name, ev.joints[0], hit) for name, s in scores.items() if s.flags
             for ev, (kind, hit) in zip(s.events, s.detected) if kind == SPIKE]
     events = {n: sum(ev.kind == k for ev in case.corruption.events) for k, n in KIND_NAMES.items()}
     return CaseResult(case.family, case.index, case.half, case.label, int((~case.ignore).sum()), events, metrics,
@@ -356,6 +356,13 @@ def _stat(values: list[float], better_high: bool) -> tuple[float, float]:
     if not len(v):
         return float("nan"), float("nan")
     return float(np.median(v)), float(np.percentile(v, 10 if better_high else 90))
+
+
+def _recall(hits: list[tuple[str, bool]], keys) -> dict:
+    """{key: {events, recall}} from (key, detected) pairs."""
+    return {key: {"events": sum(1 for k, _ in hits if k == key),
+                  "recall": float(np.mean([h for k, h in hits if k == key])) if any(k == key for k, _ in hits)
+                  else float("nan")} for key in keys}
 
 
 def aggregate(results: list[CaseResult], methods: tuple[str, ...]) -> dict:
@@ -398,14 +405,14 @@ def aggregate(results: list[CaseResult], methods: tuple[str, ...]) -> dict:
         for m in pooled.values():
             m["vs_best"] = m["all_mm"] / best
         pooled["raw"] = {"all_mm": raw["all_mpjpe"], "clean_mpjpe": raw["clean_mpjpe"]}
-        groups = {}
+        groups, joints = {}, {}
         for method in shown:
-            hits = [(g, h) for r in mine for m, g, h in r.spike_hits if m == method]
-            groups[method] = {g: {"events": sum(1 for gg, _ in hits if gg == g),
-                                  "recall": float(np.mean([h for gg, h in hits if gg == g]))
-                                  if any(gg == g for gg, _ in hits) else float("nan")} for g in GROUPS}
+            hits = [(k, h) for r in mine for m, k, h in r.spike_hits if m == method]
+            groups[method] = _recall([(GROUP_OF[k], h) for k, h in hits], GROUPS)
+            joints[method] = _recall([(KINECT_V2.names[k], h) for k, h in hits], KINECT_V2.names)
         out[half] = {"families": fams, "median_over_families": summary, "pooled": pooled,
-                     "spike_recall_by_group": groups, "cases": len(mine), "frames": sum(r.frames for r in mine)}
+                     "spike_recall_by_group": groups, "spike_recall_by_joint": joints, "cases": len(mine),
+                     "frames": sum(r.frames for r in mine)}
     return out
 
 
@@ -448,8 +455,8 @@ def check_cli(case: SweepCase, run: Runners) -> dict[str, float]:
 
 # ---------------------------------------------------------------- the report
 
-SHORT = {"all": "all", "vs_best": "all/bestF", "spike": "spike", "spike_recall": "spkR", "swap": "swap", "occlusion": "occl",
-         "clean_mm": "clean+mm", "false_flags": "FF%"}
+SHORT = {"all": "all", "vs_best": "all/bestF", "spike": "spike", "spike_recall": "spkR", "swap": "swap",
+         "occlusion": "occl", "clean_mm": "clean+mm", "false_flags": "FF%"}
 
 
 def _fmt(v: float, metric: str) -> str:
@@ -481,9 +488,9 @@ def report(agg: dict, methods: tuple[str, ...]) -> list[str]:
         lines.append(f"=== {half} half: {h['cases']} cases, {h['frames']} scored frames; families: "
                      + ", ".join(h["families"]))
         for method in [*shown, "oracle", "best_filter"]:
-            lines.append(f"--- {method}: ratio to raw on corrupted frame-joints (all, all vs the best filter's mm, spike, swap,"
-                         f" occl), spike event recall, clean-frame error minus raw's (mm), calm-frame false flags (%); "
-                         f"median / worst decile over cases")
+            lines.append(f"--- {method}: ratio to raw on corrupted frame-joints (all, all vs the best filter's mm, "
+                         "spike, swap, occl), spike event recall, clean-frame error minus raw's (mm), calm-frame "
+                         "false flags (%); median / worst decile over cases")
             lines.append(head)
             for name, f in h["families"].items():
                 m = f[method]
@@ -509,9 +516,10 @@ def report(agg: dict, methods: tuple[str, ...]) -> list[str]:
             lines.append(f"worst {name}: {w['label']}: {w['method']} all {w['all']:.2f} of raw ({w['all_mm']:.0f} mm)")
     if len(agg) == 2:
         lines.append("")
+        tune, held = agg["tune"]["median_over_families"], agg["heldout"]["median_over_families"]
         lines.append("gap held-out minus tune, median of families: " + "; ".join(
-            f"{method} " + ", ".join(f"{SHORT[k]} {agg['heldout']['median_over_families'][method][k] - agg['tune']['median_over_families'][method][k]:+.2f}"
-                                     for k in cols) for method in shown))
+            f"{method} " + ", ".join(f"{SHORT[k]} {held[method][k] - tune[method][k]:+.2f}" for k in cols)
+            for method in shown))
     return lines
 
 
