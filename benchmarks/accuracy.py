@@ -4,7 +4,7 @@ corrupted the way a Kinect fails, as one table.
     python benchmarks/accuracy.py [--seeds 0 1 2] [--clips tune|test|all] [--quick]
                                   [--setting name=value ...] [--json PATH]
     python benchmarks/accuracy.py --sweep [--split tune|heldout|all] [--quick] [--cases N] [--jobs N]
-                                  [--family NAME ...] [--methods online offline] [--seed S]
+                                  [--family NAME ...] [--case FAMILY#INDEX ...] [--methods online offline] [--seed S]
                                   [--setting name=value ...] [--offline-setting name=value ...] [--json PATH]
 
 Without --sweep: the fixed corruption mix below on fixed clips (what the defaults were first tuned on).
@@ -346,6 +346,8 @@ def main() -> None:
     sw.add_argument("--split", choices=("tune", "heldout", "all"), default="all")
     sw.add_argument("--cases", type=int, help="cases per family (default 48, 3 with --quick)")
     sw.add_argument("--family", action="append", default=[], help="only this family (repeatable)")
+    sw.add_argument("--case", action="append", default=[],
+                    help="only this case, FAMILY#INDEX as the report names it (repeatable); prints its metrics")
     sw.add_argument("--methods", nargs="+", choices=("online", "offline"), default=["online", "offline"])
     sw.add_argument("--seed", type=int, default=0, help="base seed of the drawn cases")
     sw.add_argument("--jobs", type=int, default=1, help="worker processes")

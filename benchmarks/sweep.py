@@ -523,6 +523,15 @@ def report(agg: dict, methods: tuple[str, ...]) -> list[str]:
     return lines
 
 
+def parse_case(text: str) -> tuple[str, int]:
+    """'FAMILY#INDEX' (as the report names a case) -> (family, index)."""
+    name, _, index = text.partition("#")
+    if name not in {f.name for f in FAMILIES} or not index.isdigit():
+        raise SystemExit(f"--case: expected FAMILY#INDEX with FAMILY one of "
+                         f"{', '.join(f.name for f in FAMILIES)}, got {text!r}")
+    return name, int(index)
+
+
 def sweep(args) -> dict:
     """Run the sweep the parsed `args` of benchmarks/accuracy.py ask for; print the report; return the
     JSON-able result."""
@@ -533,8 +542,10 @@ def sweep(args) -> dict:
         raise SystemExit(f"--family: none of {args.family} in the {args.split} split; families: "
                          + ", ".join(f"{f.name} ({half_of(f)})" for f in FAMILIES))
     n_cases = args.cases or (3 if args.quick else 48)
-    run = runners(dict(args.setting), dict(args.offline_setting), methods)
     jobs = [(f.name, i) for f in chosen for i in range(n_cases)]
+    if args.case:
+        jobs = [parse_case(text) for text in args.case]
+    run = runners(dict(args.setting), dict(args.offline_setting), methods)
     results = run_cases(jobs, run, args.seed, args.jobs)
     agg = aggregate(results, methods)
     cli = {}
@@ -553,6 +564,11 @@ def sweep(args) -> dict:
               + ", ".join(f"{m} {v:.3g} mm" for m, v in cli.items()))
     for line in report(agg, methods):
         print(line)
+    if args.case:
+        for r in results:
+            print(f"case {r.label}: events {r.events}; " + "; ".join(
+                f"{m} " + ", ".join(f"{SHORT[k]} {_fmt(r.metrics[m][k], k)}" for k in METRICS)
+                for m in ("online", "offline", "oracle") if m in r.metrics))
     elapsed = time.perf_counter() - started
     print(f"{elapsed:.0f} s ({args.jobs} worker{'s' if args.jobs > 1 else ''})")
     return {"split": args.split, "seed": args.seed, "cases_per_family": n_cases, "clips": {
