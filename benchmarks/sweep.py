@@ -308,7 +308,7 @@ class CaseResult:
     events: dict
     metrics: dict                    # method -> case_metrics
     scores: dict = field(repr=False)  # method -> CaseScore
-    spike_hits: list = field(default_factory=list)   # (method, spiked joint, detected)
+    spike_hits: list = field(default_factory=list)   # (method, spiked joint, size m, detected)
     seconds: dict = field(default_factory=dict)
 
 
@@ -323,7 +323,12 @@ def evaluate_case(case: SweepCase, run: Runners) -> CaseResult:
     best = min(summaries[f]["all_mpjpe"] for f in FILTERS)
     for m in metrics.values():
         m["vs_best"] = m["all_mm"] / best if best > 0 else float("nan")
-    hits = [(name, ev.joints[0], hit) for name, s in scores.items() if s.flags
+    c = case.corruption
+
+    def size(ev) -> float:
+        k = ev.joints[0]
+        return float(np.linalg.norm(c.positions[ev.start, k] - c.noisy[ev.start, k]))
+    hits = [(name, ev.joints[0], size(ev), hit) for name, s in scores.items() if s.flags
             for ev, (kind, hit) in zip(s.events, s.detected) if kind == SPIKE]
     events = {n: sum(ev.kind == k for ev in case.corruption.events) for k, n in KIND_NAMES.items()}
     return CaseResult(case.family, case.index, case.half, case.label, int((~case.ignore).sum()), events, metrics,
@@ -356,6 +361,13 @@ def _stat(values: list[float], better_high: bool) -> tuple[float, float]:
     if not len(v):
         return float("nan"), float("nan")
     return float(np.median(v)), float(np.percentile(v, 10 if better_high else 90))
+
+
+SIZE_BINS = ("5-15 cm", "15-30 cm", "30-60 cm")
+
+
+def _size_bin(size: float) -> str:
+    return SIZE_BINS[0] if size < 0.15 else SIZE_BINS[1] if size < 0.30 else SIZE_BINS[2]
 
 
 def _recall(hits: list[tuple[str, bool]], keys) -> dict:
@@ -405,13 +417,15 @@ def aggregate(results: list[CaseResult], methods: tuple[str, ...]) -> dict:
         for m in pooled.values():
             m["vs_best"] = m["all_mm"] / best
         pooled["raw"] = {"all_mm": raw["all_mpjpe"], "clean_mpjpe": raw["clean_mpjpe"]}
-        groups, joints = {}, {}
+        groups, joints, sizes = {}, {}, {}
         for method in shown:
-            hits = [(k, h) for r in mine for m, k, h in r.spike_hits if m == method]
-            groups[method] = _recall([(GROUP_OF[k], h) for k, h in hits], GROUPS)
-            joints[method] = _recall([(KINECT_V2.names[k], h) for k, h in hits], KINECT_V2.names)
+            hits = [(k, size, h) for r in mine for m, k, size, h in r.spike_hits if m == method]
+            groups[method] = _recall([(GROUP_OF[k], h) for k, _, h in hits], GROUPS)
+            joints[method] = _recall([(KINECT_V2.names[k], h) for k, _, h in hits], KINECT_V2.names)
+            sizes[method] = _recall([(_size_bin(size), h) for _, size, h in hits], SIZE_BINS)
         out[half] = {"families": fams, "median_over_families": summary, "pooled": pooled,
-                     "spike_recall_by_group": groups, "spike_recall_by_joint": joints, "cases": len(mine),
+                     "spike_recall_by_group": groups, "spike_recall_by_joint": joints,
+                     "spike_recall_by_size": sizes, "cases": len(mine),
                      "frames": sum(r.frames for r in mine)}
     return out
 
@@ -508,9 +522,11 @@ def report(agg: dict, methods: tuple[str, ...]) -> list[str]:
         lines.append(f"{'targets':<26} " + "".join(
             f"{('>=' if METRICS[k] else '<=') + _fmt(TARGETS[k], k) + ' ':>15}" for k in cols))
         for method in shown:
-            g = h["spike_recall_by_group"][method]
-            lines.append(f"spike event recall by joint group, {method}: " + ", ".join(
-                f"{name} {_fmt(v['recall'], 'spike_recall')} ({v['events']})" for name, v in g.items()))
+            for what in ("group", "size"):
+                g = h[f"spike_recall_by_{what}"][method]
+                lines.append(f"spike event recall by {'joint group' if what == 'group' else what}, {method}: "
+                             + ", ".join(f"{name} {_fmt(v['recall'], 'spike_recall')} ({v['events']})"
+                                         for name, v in g.items()))
         for name, f in h["families"].items():
             w = f["worst_case"]
             lines.append(f"worst {name}: {w['label']}: {w['method']} all {w['all']:.2f} of raw ({w['all_mm']:.0f} mm)")
