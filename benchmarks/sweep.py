@@ -237,13 +237,13 @@ FILTERS = tuple(f"Holt {p}" for p in HOLT_PRESETS) + ("1-euro",)
 
 
 def run_online(rec: Recording, settings) -> list[CorrectedFrame]:
-    """What `physkel correct --mode online` computes (service/cli.py _correct)."""
+    """What `physkel correct --mode online` computes (service/batch.py correct_file)."""
     from physkel.dynamics.online import Pipeline
     return Pipeline(settings, rec.layout, rec.sensor).run(rec)
 
 
 def run_offline(rec: Recording, settings) -> list[CorrectedFrame]:
-    """What `physkel correct --mode offline` computes (service/cli.py _correct)."""
+    """What `physkel correct --mode offline` computes (service/batch.py correct_file)."""
     from physkel.dynamics.offline import correct_recording
     return correct_recording(rec, settings)[0]
 
