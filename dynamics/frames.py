@@ -59,7 +59,8 @@ class CorrectedBody:
     there is none); `track` (J,) uint8, the sensor's own tracking state, kept so that a recording can be
     re-processed exactly (None if unknown); `threshold` (J,) float32 N m, the online detector's torque
     threshold each joint was judged against in this frame, 0 where it was not judged (None if unknown:
-    offline results)."""
+    offline results); `orient` (J, 4) float32, the unit quaternion (x, y, z, w) of the bone ending at each
+    joint in the sensor frame, y along the bone (dynamics.orientation; None if unknown)."""
     id: int
     joints: np.ndarray
     raw: np.ndarray
@@ -67,6 +68,7 @@ class CorrectedBody:
     torque: np.ndarray
     track: np.ndarray | None = None
     threshold: np.ndarray | None = None
+    orient: np.ndarray | None = None
 
 
 @dataclass(slots=True)

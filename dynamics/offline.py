@@ -19,6 +19,7 @@ from .detector import Detection, detect_offline, stretched, torque_norms
 from .ik import IK
 from .layouts import Layout, get_layout
 from .model import Data, Model, body_model, measured_bone_lengths
+from .orientation import Orientation
 from .repair import direction_fill, hermite_fill, runs
 from .swaps import leg_pairs, unswap_recording
 
@@ -59,6 +60,7 @@ class TrackResult:
     joints: np.ndarray          # (T, J, 3) corrected positions
     out_state: np.ndarray       # (T, J) protocol state
     intervals: list = field(default_factory=list)   # (joint, start, end) repaired runs, frame indices
+    orient: np.ndarray | None = None                # (T, J, 4) bone orientations (dynamics.orientation)
 
 
 def tracks(rec: Recording) -> list[Track]:
@@ -131,7 +133,8 @@ def correct_track(track: Track, layout: Layout, settings: Settings, g: np.ndarra
     state[~modelled[None] & ~ok] = HELD
     intervals = [(int(k), int(s), int(e)) for k in np.flatnonzero(det.repair.any(axis=0))
                  for s, e in runs(det.repair[:, k])]
-    return TrackResult(track, model, Q, Q2, N_raw, N, det, joints, state, intervals)
+    return TrackResult(track, model, Q, Q2, N_raw, N, det, joints, state, intervals,
+                       Orientation(layout).batch(Q2, joints))
 
 
 def _anchored(fill: np.ndarray) -> np.ndarray:
@@ -173,10 +176,12 @@ def correct_recording(rec: Recording, settings: Settings) -> tuple[list[Correcte
         raw32 = tr.positions.astype(np.float32)
         j32 = res.joints.astype(np.float32)
         tq32 = res.torque.astype(np.float32)
-        if not (np.isfinite(j32).all() and np.isfinite(tq32).all()):   # checked here once, for all frames
+        o32 = res.orient.astype(np.float32)
+        if not (np.isfinite(j32).all() and np.isfinite(tq32).all() and np.isfinite(o32).all()):   # checked once
             raise RuntimeError(f"body {tr.id}: non-finite corrected output (a bug: please report it)")
         for n, i in enumerate(tr.frames):
-            per_frame[i].append(CorrectedBody(tr.id, j32[n], raw32[n], res.out_state[n], tq32[n], tr.state[n]))
+            per_frame[i].append(CorrectedBody(tr.id, j32[n], raw32[n], res.out_state[n], tq32[n], tr.state[n],
+                                              orient=o32[n]))
     frames = [CorrectedFrame(seq=i, t=f.t, layout=rec.layout, sensor=rec.sensor, bodies=tuple(b))
               for i, (f, b) in enumerate(zip(rec.frames, per_frame))]
     return frames, results, how

@@ -19,6 +19,7 @@ from .ik import plan
 from .layouts import Layout, get_layout
 from .model import Data, body_model, measured_bone_lengths
 from .online_state import BodyKernel, allocate
+from .orientation import Orientation
 from .calibration import DEFAULT_MASS, estimated_height
 from .swaps import leg_pairs
 
@@ -85,6 +86,7 @@ class BodyState:
         self.kernel: BodyKernel | None = None
         self.threshold = np.zeros(layout.n_joints)   # torque thresholds of the last frame (0: not judged)
         self.model = None
+        self.orientation = Orientation(layout)
 
     def _build(self, sensor_gravity: np.ndarray | None) -> None:
         lay, s = self.layout, self.settings
@@ -121,8 +123,8 @@ class BodyState:
             lparent=np.array(lay.parents, dtype=np.int64), subtree=subtree_mask(lay), depth=depth(lay),
             modelled=modelled, swap_pairs=swap_pairs, cfg=s.vector(), g=np.asarray(gravity, dtype=np.float64),
             floor=self._floors(model, Data(model)), q_sim=model.neutral(), q_out=model.neutral(), offsets=offsets)
-        self.joints, self.out_state, self.out_torque = (arrays["joints_out"], arrays["state_out"],
-                                                        arrays["torque_out"])
+        self.joints, self.out_state, self.out_torque, self.q_out = (arrays["joints_out"], arrays["state_out"],
+                                                                    arrays["torque_out"], arrays["q_out"])
         self.threshold = arrays["threshold_out"]
 
     def _floors(self, model, data) -> np.ndarray:
@@ -169,8 +171,11 @@ class BodyState:
                 self.calib_S.append(np.where(good, S, NOT_TRACKED).astype(np.uint8))
             if len(self.calib_P) >= self.settings.calibration:
                 self._build(sensor_gravity)
-            return self._passthrough(P, S)
+            joints, state, torque = self._passthrough(P, S)
+            self.orientation.measured(P, usable(P, S), joints)
+            return joints, state, torque
         K.step(self.kernel, P, S, float(t))
+        self.orientation.pose(self.q_out, self.joints)
         return self.joints, self.out_state, self.out_torque
 
 
@@ -201,7 +206,8 @@ class Pipeline:
                 joints, st, torque = state.step(frame.t, body, self.sensor_gravity)
             out.append(CorrectedBody(body.id, joints.astype(np.float32), np.asarray(body.positions, np.float32),
                                      st.copy(), torque.astype(np.float32), np.asarray(body.state, np.uint8),
-                                     threshold=state.threshold.astype(np.float32)))
+                                     threshold=state.threshold.astype(np.float32),
+                                     orient=state.orientation.out.astype(np.float32)))
         for bid in [b for b, s in self.bodies.items() if frame.t - s.last_seen > self.settings.forget]:
             del self.bodies[bid]
         result = CorrectedFrame(self.seq, frame.t, self.layout.name, self.sensor, tuple(out))

@@ -5,7 +5,8 @@ so this module is the single definition of the bytes (docs/protocol.md is its pr
 arrays travel as little-endian `bin` blobs in layout order, which any language reads with a cast instead
 of a per-number parse. Encoding refuses what must never reach a subscriber (NaN or inf in corrected joints,
 torques or time); decoding checks every field a producer in another language could get wrong and names it
-in a one-line ProtocolError. Keys not defined here are ignored, so optional keys can be added within v1.
+in a one-line ProtocolError. Keys not defined here are ignored, so optional keys can be added within v1
+(`track`, `threshold`, `orient` and `wall` are such keys).
 """
 from __future__ import annotations
 
@@ -57,6 +58,10 @@ def encode_frame(frame: CorrectedFrame, tracks: Sequence[np.ndarray | None] | No
         if b.threshold is not None:
             body["threshold"] = _blob(b.threshold, "<f4", (n,), f"{where}.threshold", finite=check,
                                       body_id=body_id)
+        if b.orient is not None:
+            body["orient"] = _blob(b.orient, "<f4", (n, 4), f"{where}.orient", finite=check, body_id=body_id)
+            if check:
+                _check_unit(b.orient, f"{where}.orient")
         bodies.append(body)
     message = {"v": VERSION, "sensor": frame.sensor, "seq": int(frame.seq), "t": float(frame.t),
                "layout": frame.layout, "bodies": bodies}
@@ -92,7 +97,8 @@ def parse_frame(m: Any) -> tuple[CorrectedFrame, tuple[np.ndarray | None, ...]]:
             raw=_array(b, "raw", "<f4", (n, 3), where),
             state=_array(b, "state", "u1", (n,), where, top=HELD),
             torque=_array(b, "torque", "<f4", (n,), where, finite=True),
-            threshold=_array(b, "threshold", "<f4", (n,), where, finite=True) if "threshold" in b else None))
+            threshold=_array(b, "threshold", "<f4", (n,), where, finite=True) if "threshold" in b else None,
+            orient=_array(b, "orient", "<f4", (n, 4), where, finite=True) if "orient" in b else None))
         tracks.append(_array(b, "track", "u1", (n,), where, top=TRACKED) if "track" in b else None)
     frame = CorrectedFrame(seq=_field(m, "seq", int), t=t, layout=layout, sensor=_field(m, "sensor", str),
                            bodies=tuple(bodies))
@@ -195,6 +201,14 @@ def _array(b: dict, key: str, dtype: str, shape: tuple[int, ...], where: str, fi
     a = np.frombuffer(blob, dtype).reshape(shape)
     _check_values(a, name, finite, top, "")
     return a
+
+
+def _check_unit(q: np.ndarray, name: str) -> None:
+    """Refuse quaternions whose norm is off 1 by more than float32 rounding allows; name the joint."""
+    off = np.abs(np.linalg.norm(np.asarray(q, dtype=np.float64), axis=1) - 1.0)
+    if off.max() > 1e-4:
+        raise ProtocolError(f"{name}: joint {int(off.argmax())} is not a unit quaternion (norm off by "
+                            f"{off.max():.3g})")
 
 
 def _check_values(a: np.ndarray, name: str, finite: bool, top: int | None, note: str) -> None:

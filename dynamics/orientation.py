@@ -1,0 +1,188 @@
+"""Bone orientations for avatars (protocol `orient`): per joint j, the rotation of the bone that ends at j,
+in the sensor frame, as a unit quaternion (x, y, z, w).
+
+Games and VR apps animate avatars from bone rotations, not joint positions. The frame of the bone ending
+at joint j (the Kinect SDK's hierarchical convention) is:
+
+- y: from the parent joint to j, exactly along the published (corrected) joints;
+- at the body model's rest pose (standing, arms hanging), x is the root's anterior axis made
+  perpendicular to the bone (for bones pointing mostly forward, the feet: the root's up axis) and
+  z = x cross y. So up-pointing bones (spine, neck, head) have the pelvis frame, down-pointing ones (arms,
+  legs) x anterior and z to the body's left, the left clavicle and hip link z up, the right ones z down,
+  the feet x up and z left (docs/protocol.md lists every bone);
+- in motion, each bone's frame is its parent's frame carried rigidly to the bone's reference direction
+  and then turned by the shortest arc onto the bone: no twist relative to the parent. The model's bones
+  have two swing degrees of freedom and no twist, and a Kinect measures none. The reference direction is
+  the bone's rest direction in its parent's frame (the model's IK rest directions), except for the upper
+  arms, whose reference is the T-pose (lateral): the one direction a shortest arc cannot follow
+  continuously is the opposite of the reference, and for an upper arm hanging at rest that would be
+  straight overhead, while opposite to lateral (through the chest) no arm goes. A joint outside the model
+  (Kinect v2 hand tips and thumbs) refers to its parent bone's direction; a bone of zero length takes its
+  reference frame;
+- the root's is the pelvis frame (x anterior, y up, z right) of the pose's root rotation.
+
+Quaternions keep the hemisphere of the previous frame per body (q and -q are the same rotation; a sign
+flip would make a receiver that interpolates spin the avatar). The kernels allocate nothing.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from numba import njit
+
+from .ik import _matmul3, _quat_from_rot, _quat_to_rot, _root_frame, plan
+from .layouts import Layout, get_layout
+from .model import Model, body_model
+from .numba_cache import configure
+
+configure()
+
+FORWARD = 0.7    # a bone whose rest direction has at least this anterior component takes x from the up axis
+LATERAL_REFERENCE = {"ElbowLeft", "ElbowRight", "LeftElbow", "RightElbow"}   # upper arms: T-pose reference
+
+
+def rest_frame(d: np.ndarray) -> np.ndarray:
+    """The orientation frame (3, 3), columns (x, y, z), of a bone with direction d in the root's frame:
+    y along d, x the anterior axis made perpendicular to it (the up axis for forward bones), z = x cross y."""
+    y = np.asarray(d, dtype=np.float64) / np.linalg.norm(d)
+    ref = np.array([0.0, 1.0, 0.0]) if y[0] >= FORWARD else np.array([1.0, 0.0, 0.0])
+    x = ref - (ref @ y) * y
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, y, np.cross(x, y)])
+
+
+def references(model: Model) -> np.ndarray:
+    """Per joint k (J, 3, 3): the reference frame of the bone ending at k in its parent bone's orientation
+    frame (identity for the root and for joints outside the model)."""
+    lay = model.layout
+    rest = np.tile(np.eye(3), (lay.n_joints, 1, 1))
+    for k in lay.model_order()[1:]:
+        rest[k] = rest_frame(model.rest_direction[k])
+    out = np.tile(np.eye(3), (lay.n_joints, 1, 1))
+    for k in lay.model_order()[1:]:
+        p = lay.parents[k]
+        frame = rest[k]
+        if lay.names[k] in LATERAL_REFERENCE:
+            frame = rest_frame(np.array([0.0, 0.0, np.sign(model.rest_direction[p, 2])]))
+        out[k] = rest[p].T @ frame
+    return out
+
+
+@njit(cache=True, inline="always")
+def _swing_onto(R, d0, d1, d2, W, out):
+    """out = the rotation carrying R's y axis onto the unit direction d by the shortest arc, times R (a half
+    turn about R's x axis where d is opposite)."""
+    y0, y1, y2 = R[0, 1], R[1, 1], R[2, 1]
+    c = y0 * d0 + y1 * d1 + y2 * d2
+    if c < -0.999999:
+        x0, x1, x2 = R[0, 0], R[1, 0], R[2, 0]
+        W[0, 0], W[0, 1], W[0, 2] = 2 * x0 * x0 - 1, 2 * x0 * x1, 2 * x0 * x2
+        W[1, 0], W[1, 1], W[1, 2] = 2 * x1 * x0, 2 * x1 * x1 - 1, 2 * x1 * x2
+        W[2, 0], W[2, 1], W[2, 2] = 2 * x2 * x0, 2 * x2 * x1, 2 * x2 * x2 - 1
+    else:
+        v0, v1, v2 = y1 * d2 - y2 * d1, y2 * d0 - y0 * d2, y0 * d1 - y1 * d0
+        f = 1.0 / (1.0 + c)
+        W[0, 0], W[0, 1], W[0, 2] = 1 - f * (v1 * v1 + v2 * v2), -v2 + f * v0 * v1, v1 + f * v0 * v2
+        W[1, 0], W[1, 1], W[1, 2] = v2 + f * v0 * v1, 1 - f * (v0 * v0 + v2 * v2), -v0 + f * v1 * v2
+        W[2, 0], W[2, 1], W[2, 2] = -v1 + f * v0 * v2, v0 + f * v1 * v2, 1 - f * (v0 * v0 + v1 * v1)
+    _matmul3(W, R, out)
+
+
+@njit(cache=True)
+def orient_frame(order, parents, ref, R_root, joints, O, W, prev, out):
+    """Orientations out (J, 4) of the published joints (J, 3) with root rotation R_root (3, 3), each
+    quaternion in the hemisphere of prev (J, 4; may be out itself). `order`: the non-root joints, parents
+    first. Scratch: O (J, 3, 3), W (2, 3, 3)."""
+    for i in range(parents.shape[0]):
+        if parents[i] < 0:
+            O[i, :, :] = R_root
+    for i in range(order.shape[0]):
+        k = order[i]
+        p = parents[k]
+        _matmul3(O[p], ref[k], W[0])
+        d0, d1, d2 = joints[k, 0] - joints[p, 0], joints[k, 1] - joints[p, 1], joints[k, 2] - joints[p, 2]
+        n = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        if n < 1e-9:
+            O[k, :, :] = W[0]
+        else:
+            _swing_onto(W[0], d0 / n, d1 / n, d2 / n, W[1], O[k])
+    for k in range(out.shape[0]):
+        _quat_from_rot(O[k], prev[k], out[k])
+    return out
+
+
+@njit(cache=True)
+def orient_pose(order, parents, ref, q, joints, R, O, W, prev, out):
+    """orient_frame with the root rotation of model coordinates q (nq,) (R: scratch (3, 3))."""
+    _quat_to_rot(q[3:7], R)
+    return orient_frame(order, parents, ref, R, joints, O, W, prev, out)
+
+
+@njit(cache=True)
+def orient_measured(order, parents, ref, pelvis, P, ok, joints, R_prev, R, O, W, prev, out):
+    """orient_frame with the root rotation measured from the pelvis in P where ok (else R_prev)."""
+    _root_frame(P, ok, pelvis, R_prev, R)
+    return orient_frame(order, parents, ref, R, joints, O, W, prev, out)
+
+
+@njit(cache=True)
+def orient_batch(order, parents, ref, Q, JOINTS, R, O, W, first, OUT):
+    """orient_pose over T frames, each continuing the previous (frame 0 continues `first`)."""
+    prev = first
+    for t in range(Q.shape[0]):
+        orient_pose(order, parents, ref, Q[t], JOINTS[t], R, O, W, prev, OUT[t])
+        prev = OUT[t]
+    return OUT
+
+
+@lru_cache(maxsize=None)
+def template(layout: str) -> Model:
+    """The layout's body model at template proportions: its rest directions are every person's (measured
+    bone lengths change lengths, never directions), so its reference frames serve any body of the layout."""
+    return body_model(layout, 1.75, 70.0)
+
+
+class Orientation:
+    """The orientations of one tracked body, frame after frame: `pose(q, joints)` for a solved pose,
+    `measured(P, ok, joints)` for a measurement alone (a body still being calibrated: the root frame is
+    then measured from the pelvis). `out` (J, 4) float64 holds the latest (identity before the first)."""
+
+    def __init__(self, layout: str | Layout):
+        lay = get_layout(layout) if isinstance(layout, str) else layout
+        model = template(lay.name)
+        J = lay.n_joints
+        order = list(lay.model_order()[1:])
+        order += sorted((k for k in range(J) if not lay.modelled[k]), key=lambda k: _depth(lay, k))
+        self._args = (np.array(order, dtype=np.int64), np.array(lay.parents, dtype=np.int64), references(model))
+        self._pelvis = plan(model).pelvis
+        self.R, self.R_prev = np.eye(3), np.eye(3)
+        self.O, self.W = np.zeros((J, 3, 3)), np.zeros((2, 3, 3))
+        self.out = np.zeros((J, 4))
+        self.out[:, 3] = 1.0
+
+    def pose(self, q: np.ndarray, joints: np.ndarray) -> np.ndarray:
+        """Orientations for model coordinates q (nq,) whose published joints are `joints` (J, 3)."""
+        return orient_pose(*self._args, q, joints, self.R, self.O, self.W, self.out, self.out)
+
+    def measured(self, P: np.ndarray, ok: np.ndarray, joints: np.ndarray) -> np.ndarray:
+        """Orientations for measured positions P (J, 3) usable where ok (J,), published as `joints`."""
+        self.R_prev[:] = self.R
+        return orient_measured(*self._args, self._pelvis, P, ok, joints, self.R_prev, self.R, self.O, self.W,
+                               self.out, self.out)
+
+    def batch(self, Q: np.ndarray, joints: np.ndarray) -> np.ndarray:
+        """Orientations (T, J, 4) of T poses Q (T, nq) with published joints (T, J, 3), continuing `out`."""
+        OUT = np.empty((len(Q), self.out.shape[0], 4))
+        orient_batch(*self._args, np.ascontiguousarray(Q, dtype=np.float64),
+                     np.ascontiguousarray(joints, dtype=np.float64), self.R, self.O, self.W, self.out, OUT)
+        if len(Q):
+            self.out[:] = OUT[-1]
+        return OUT
+
+
+def _depth(lay: Layout, k: int) -> int:
+    n = 0
+    while lay.parents[k] >= 0:
+        k, n = lay.parents[k], n + 1
+    return n
