@@ -271,7 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from physkel.service.bridges import add_parsers
 
-    p = sub.add_parser("bridge", help="send the corrected skeletons on to other ecosystems (ROS 2, ...)")
+    p = sub.add_parser("bridge", help="send the corrected skeletons on to other apps: avatars (VMC, VRChat, "
+                                      "SteamVR) and ROS 2")
     add_parsers(p.add_subparsers(dest="bridge", required=True, metavar="KIND"), _bridge, bridge_options)
     return parser
 

@@ -10,6 +10,9 @@ import importlib
 
 BRIDGES = {
     "ros2": ("physkel.service.bridges.ros2", "ROS 2 MarkerArray and TF over zenoh-bridge-ros2dds (RViz)"),
+    "vmc": ("physkel.service.bridges.vmc", "VMC protocol performer (VSeeFace, Warudo, EVMC4U, Godot VMC)"),
+    "vrchat": ("physkel.service.bridges.vrchat", "VRChat OSC trackers (hip, chest, feet, knees, elbows, head)"),
+    "vmt": ("physkel.service.bridges.vmt", "SteamVR trackers through Virtual Motion Tracker's OSC input"),
 }
 
 

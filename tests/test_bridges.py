@@ -1,0 +1,312 @@
+"""The avatar bridges end to end: a real daemon subprocess replays a real recording, a real bridge
+subprocess follows it, and a real python-osc UDP server on 127.0.0.1 receives what the bridge sends: OSC
+names and argument types, unit quaternions, the frame rate counted over a window of received datagrams,
+VMC's local rotations composed down the hierarchy against the corrected skeleton's bone directions, and
+the life cycle (a body that vanishes is said to be gone, the daemon restarting, exit 0 on SIGTERM)."""
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+from pythonosc import osc_server
+from pythonosc.parsing import osc_types
+from pythonosc.dispatcher import Dispatcher
+from pythonosc.osc_bundle import OscBundle
+from pythonosc.osc_packet import OscPacket
+
+from physkel.dynamics.layouts import KINECT_V2
+from physkel.dynamics.orientation import template
+from physkel.service.protocol import decode_frame
+
+from service_helpers import FIXTURE, Collector, endpoint, free_port, physkel, session, terminate, wait_alive
+
+M = np.diag([-1.0, 1.0, 1.0])   # sensor -> Unity
+UP, DOWN, LEFT, RIGHT = (0, 1, 0), (0, -1, 0), (-1, 0, 0), (1, 0, 0)   # Unity, an avatar facing +z
+_foot = template("kinect_v2").rest_direction[KINECT_V2.index("FootLeft")]     # anterior, up, right
+FOOT_L, FOOT_R = (_foot[2], _foot[1], _foot[0]), (-_foot[2], _foot[1], _foot[0])
+# Unity bone: (parent, T-pose direction, Kinect v2 joints at its origin and end)
+VMC_BONES = {
+    "Hips": (None, None, ("SpineBase", "SpineBase")),
+    "Spine": ("Hips", UP, ("SpineBase", "SpineMid")), "Chest": ("Spine", UP, ("SpineMid", "SpineShoulder")),
+    "Neck": ("Chest", UP, ("SpineShoulder", "Neck")), "Head": ("Neck", UP, ("Neck", "Head")),
+    **{f"{s}Shoulder": ("Chest", d, ("SpineShoulder", f"Shoulder{s}")) for s, d in (("Left", LEFT), ("Right", RIGHT))},
+    **{f"{s}UpperArm": (f"{s}Shoulder", d, (f"Shoulder{s}", f"Elbow{s}")) for s, d in (("Left", LEFT), ("Right", RIGHT))},
+    **{f"{s}LowerArm": (f"{s}UpperArm", d, (f"Elbow{s}", f"Wrist{s}")) for s, d in (("Left", LEFT), ("Right", RIGHT))},
+    **{f"{s}Hand": (f"{s}LowerArm", d, (f"Wrist{s}", f"Hand{s}")) for s, d in (("Left", LEFT), ("Right", RIGHT))},
+    **{f"{s}UpperLeg": ("Hips", DOWN, (f"Hip{s}", f"Knee{s}")) for s in ("Left", "Right")},
+    **{f"{s}LowerLeg": (f"{s}UpperLeg", DOWN, (f"Knee{s}", f"Ankle{s}")) for s in ("Left", "Right")},
+    **{f"{s}Foot": (f"{s}LowerLeg", d, (f"Ankle{s}", f"Foot{s}")) for s, d in (("Left", FOOT_L), ("Right", FOOT_R))},
+}
+LIMBS = [n for n in VMC_BONES if any(k in n for k in ("Arm", "Hand", "Leg", "Foot"))]
+
+
+class Receiver(Dispatcher):
+    """A python-osc UDP server on 127.0.0.1 in a thread; keeps each datagram with its arrival time."""
+
+    def __init__(self):
+        super().__init__()
+        self.set_default_handler(lambda *a: None)
+        self.datagrams: list[tuple[float, bytes]] = []
+        self.lock = threading.Lock()
+        self.server = osc_server.ThreadingOSCUDPServer(("127.0.0.1", free_port()), self)
+        self.port = self.server.server_address[1]
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def call_handlers_for_packet(self, data, client_address):
+        with self.lock:
+            self.datagrams.append((time.monotonic(), data))
+        return super().call_handlers_for_packet(data, client_address)
+
+    def bundles(self):
+        """[(arrival, [(address, typetags, args), ...])] of every datagram, each of which must be a bundle."""
+        with self.lock:
+            grams = list(self.datagrams)
+        out = []
+        for at, data in grams:
+            assert OscBundle.dgram_is_bundle(data), "every datagram is one OSC bundle"
+            messages = []
+            for timed in OscPacket(data).messages:
+                m = timed.message
+                _, i = osc_types.get_string(m.dgram, 0)
+                tags, _ = osc_types.get_string(m.dgram, i)
+                messages.append((m.address, tags, list(m.params)))
+            out.append((at, messages))
+        return out
+
+    def wait(self, n: int, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                if len(self.datagrams) >= n:
+                    return True
+            time.sleep(0.05)
+        return False
+
+    def close(self):
+        self.server.shutdown()
+        self.server.server_close()
+
+
+@pytest.fixture
+def receiver():
+    r = Receiver()
+    yield r
+    r.close()
+
+
+def serve(port, sensor):
+    """The daemon replaying a real Kinect v2 recording at its own pace, looped (time running on)."""
+    return ["serve", "--source", f"replay:{FIXTURE}?speed=1&loop=1",
+            "--listen", endpoint(port), "--sensor-id", sensor]
+
+
+def bridge(kind, port, sensor, udp, *extra):
+    return ["bridge", kind, "--connect", endpoint(port), "--sensor-id", sensor, "--to", f"127.0.0.1:{udp}", *extra]
+
+
+def rate(times) -> float:
+    """Datagrams per second over the received window (count, not timing of any single one)."""
+    assert times[-1] - times[0] >= 2.0, "a window of at least 2 s"
+    return (len(times) - 1) / (times[-1] - times[0])
+
+
+def rotation(q):
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def angle(a, b) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def events(stderr: str, name: str) -> list[dict]:
+    out = []
+    for line in stderr.splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if record.get("event") == name:
+            out.append(record)
+    return out
+
+
+def corrected_by_time(collector):
+    with collector.lock:
+        return {round(f.t, 3): f for f in map(decode_frame, collector.payloads)}
+
+
+def check_vmc(bundles, frames, mirror=False):
+    """Names, types, unit quaternions and the composed-rotation check on every received pose bundle;
+    returns the worst limb angle (degrees) and the number of frames checked."""
+    worst, checked = 0.0, 0
+    index = {n: i for i, n in enumerate(KINECT_V2.names)}
+    for _, messages in bundles:
+        addresses = [a for a, _, _ in messages]
+        assert addresses[-2:] == ["/VMC/Ext/OK", "/VMC/Ext/T"]
+        ok, t = messages[-2], messages[-1]
+        assert ok[1] == ",iiii" and t[1] == ",f"
+        if ok[2][0] == 0:         # the followed body is gone: no pose in this bundle
+            assert addresses == ["/VMC/Ext/OK", "/VMC/Ext/T"]
+            continue
+        assert ok[2] == [1, 3, 0, 1]
+        assert addresses[0] == "/VMC/Ext/Root/Pos" and messages[0][1] == ",sfffffff"
+        assert messages[0][2] == ["root", 0, 0, 0, 0, 0, 0, 1]
+        bones = {args[0]: args[1:] for a, tags, args in messages if a == "/VMC/Ext/Bone/Pos"}
+        assert all(tags == ",sfffffff" for a, tags, _ in messages if a == "/VMC/Ext/Bone/Pos")
+        assert set(bones) == set(VMC_BONES) and len(addresses) == len(VMC_BONES) + 3
+        for v in bones.values():
+            assert abs(np.linalg.norm(v[3:]) - 1) < 1e-5 and np.isfinite(v).all()
+        frame = frames.get(round(t[2][0], 3))
+        if frame is None:
+            continue
+        joints = frame.bodies[0].joints.astype(np.float64)
+        world = {}
+        for name, (parent, direction, (origin, end)) in VMC_BONES.items():   # parents come first
+            world[name] = (np.eye(3) if parent is None else world[parent]) @ rotation(bones[name][3:])
+            if direction is None:
+                continue
+            if mirror:   # the image: the other side's bone, reflected through x = 0 (Unity x = sensor x)
+                swap = lambda j: j.replace("Left", "#").replace("Right", "Left").replace("#", "Right")
+                measured = joints[index[swap(end)]] - joints[index[swap(origin)]]
+            else:
+                measured = M @ (joints[index[end]] - joints[index[origin]])
+            err = angle(world[name] @ np.asarray(direction, float), measured)
+            if name in LIMBS:
+                worst = max(worst, err)
+            assert err < 3.0, (name, err)
+        checked += 1
+    return worst, checked
+
+
+def test_vmc_bones_types_rate_composed_rotations_mirror_and_gone(receiver):
+    port, sensor = free_port(), "avm"
+    mirrored = Receiver()
+    try:
+        with physkel(*serve(port, sensor)) as daemon, \
+                physkel(*bridge("vmc", port, sensor, receiver.port)) as plain, \
+                physkel(*bridge("vmc", port, sensor, mirrored.port, "--mirror")) as mirror:
+            s = session(connect=[endpoint(port)])
+            try:
+                assert wait_alive(s, sensor)
+                frames = Collector()
+                sub = s.declare_subscriber(f"physkel/{sensor}/frames", frames)
+                assert receiver.wait(90, timeout=40) and mirrored.wait(90, timeout=10)
+                sub.undeclare()
+            finally:
+                s.close()
+            assert terminate(daemon)[0] == 0     # the body vanishes with the daemon: said a second later
+            time.sleep(1.6)
+            corrected = corrected_by_time(frames)
+            assert terminate(plain)[0] == 0 and terminate(mirror)[0] == 0
+            stderr = plain.communicate()[1]
+        bundles = receiver.bundles()
+        posed = [at for at, m in bundles if m[-2][2][0] == 1]
+        assert rate(posed) >= 25
+        worst, checked = check_vmc(bundles, corrected)
+        assert checked >= 30 and worst < 3.0
+        assert bundles[-1][1][-2][2] == [0, 0, 0, 0]           # gone, said once the frames stopped
+        worst_m, checked_m = check_vmc(mirrored.bundles(), corrected, mirror=True)
+        assert checked_m >= 30 and worst_m < 3.0
+        assert [e["body"] for e in events(stderr, "following")] == [corrected[min(corrected)].bodies[0].id]
+        assert events(stderr, "gone")
+    finally:
+        mirrored.close()
+
+
+def unity_euler_matrix(e):
+    x, y, z = np.radians(e)
+    rx = np.array([[1, 0, 0], [0, np.cos(x), -np.sin(x)], [0, np.sin(x), np.cos(x)]])
+    ry = np.array([[np.cos(y), 0, np.sin(y)], [0, 1, 0], [-np.sin(y), 0, np.cos(y)]])
+    rz = np.array([[np.cos(z), -np.sin(z), 0], [np.sin(z), np.cos(z), 0], [0, 0, 1]])
+    return ry @ rx @ rz          # Unity's Quaternion.Euler: z first, then x, then y
+
+
+def test_vrchat_trackers(receiver):
+    port, sensor = free_port(), "avr"
+    with physkel(*serve(port, sensor)) as daemon, \
+            physkel(*bridge("vrchat", port, sensor, receiver.port, "--floor", "1.25", "--scale", "1.1")) as br:
+        s = session(connect=[endpoint(port)])
+        try:
+            assert wait_alive(s, sensor)
+            frames = Collector()
+            sub = s.declare_subscriber(f"physkel/{sensor}/frames", frames)
+            assert receiver.wait(90, timeout=40)
+            sub.undeclare()
+        finally:
+            s.close()
+        assert terminate(br)[0] == 0 and terminate(daemon)[0] == 0
+    bundles = receiver.bundles()
+    expected = [f"/tracking/trackers/{n}/{w}" for n in [*map(str, range(1, 9)), "head"]
+                for w in ("position", "rotation")]
+    for _, messages in bundles:
+        assert [a for a, _, _ in messages] == expected
+        assert all(tags == ",fff" for _, tags, _ in messages)
+        assert all(0 <= v < 360 for a, _, args in messages if a.endswith("rotation") for v in args)
+    r = rate([at for at, _ in bundles])
+    assert 25 <= r <= 61
+    # positions: Unity axes, lifted by the floor and scaled; rotations: the upper arm (tracker 7) and the
+    # hip (tracker 1) turn the T-pose directions onto the corrected bones
+    corrected = list(map(decode_frame, frames.payloads))
+    hips = np.array([f.bodies[0].joints[0] for f in corrected], float)
+    checked = 0
+    for _, messages in bundles:
+        got = dict((a, np.array(args)) for a, _, args in messages)
+        hip = got["/tracking/trackers/1/position"] / 1.1 - (0, 1.25, 0)
+        i = int(np.argmin(np.linalg.norm(hips @ M - hip, axis=1)))
+        if np.linalg.norm(hips[i] @ M - hip) > 1e-4:
+            continue
+        j = corrected[i].bodies[0].joints.astype(float)
+        n = KINECT_V2.index
+        arm = M @ (j[n("ElbowLeft")] - j[n("ShoulderLeft")])
+        assert angle(unity_euler_matrix(got["/tracking/trackers/7/rotation"]) @ LEFT, arm) < 3.0
+        spine = M @ (j[n("SpineMid")] - j[n("SpineBase")])
+        assert angle(unity_euler_matrix(got["/tracking/trackers/1/rotation"]) @ UP, spine) < 10.0
+        np.testing.assert_allclose(got["/tracking/trackers/3/position"] / 1.1 - (0, 1.25, 0),
+                                   M @ j[n("AnkleLeft")], atol=1e-4)
+        checked += 1
+    assert checked >= 0.8 * len(bundles)
+
+
+def test_vmt_trackers_and_disable_when_gone(receiver):
+    port, sensor = free_port(), "avt"
+    with physkel(*serve(port, sensor)) as daemon, \
+            physkel(*bridge("vmt", port, sensor, receiver.port, "--floor", "0.8")) as br:
+        assert receiver.wait(90, timeout=40)
+        assert terminate(daemon)[0] == 0         # the body vanishes with the daemon
+        time.sleep(1.6)
+        assert terminate(br)[0] == 0
+    bundles = receiver.bundles()
+    on = [(at, m) for at, m in bundles if m[0][2][1] == 1]
+    for _, messages in bundles:
+        assert [a for a, _, _ in messages] == ["/VMT/Room/Unity"] * 8
+        assert all(tags == ",ii" + "f" * 8 for _, tags, _ in messages)
+        assert [args[0] for _, _, args in messages] == list(range(8))
+        assert all(args[2] == 0.0 and abs(np.linalg.norm(args[6:]) - 1) < 1e-5 for _, _, args in messages)
+    assert len(on) >= 30 and rate([at for at, _ in on]) >= 25
+    feet = np.array([[m[2][2][4], m[3][2][4]] for _, m in on])      # y of the feet trackers
+    assert (feet > 0.8 - 1.5).all() and (feet < 0.8 + 0.5).all()
+    assert bundles[-1][1][0][2][1] == 0 and all(args[1] == 0 for _, _, args in bundles[-1][1])
+    assert sum(m[0][2][1] == 0 for _, m in bundles) == 1         # disabled once
+
+
+def test_bridge_survives_the_daemon_restarting(receiver):
+    port, sensor = free_port(), "avs"
+    with physkel(*bridge("vmc", port, sensor, receiver.port)) as br:   # the bridge first: nobody to join yet
+        with physkel(*serve(port, sensor)) as daemon:
+            assert receiver.wait(20, timeout=40)
+            assert terminate(daemon)[0] == 0
+        first = len(receiver.bundles())
+        time.sleep(1.5)
+        assert receiver.bundles()[-1][1][-2][2] == [0, 0, 0, 0]      # gone while the daemon is down
+        with physkel(*serve(port, sensor)) as daemon:
+            assert receiver.wait(first + 30, timeout=40)
+            assert terminate(daemon)[0] == 0
+        assert br.poll() is None
+        assert terminate(br)[0] == 0
+        stderr = br.communicate()[1]
+    assert len(events(stderr, "following")) >= 2 and len(events(stderr, "gone")) >= 1
