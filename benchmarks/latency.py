@@ -1,6 +1,8 @@
 """End-to-end latency at 30 Hz: a sensor frame reaching the daemon to the subscriber's callback, for 1
 and 6 bodies, next to a bare Zenoh put -> callback of the same payload size between two processes in
-the same run; and start-up to the first published frame with a warm kernel cache.
+the same run; what an avatar bridge (`physkel bridge vmc`) adds: the sensor frame to its OSC datagram
+arriving over UDP, next to a bare subscriber of the same daemon in the same run; and start-up to the
+first published frame with a warm kernel cache.
 
     python benchmarks/latency.py [--seconds 10]
 
@@ -10,6 +12,7 @@ both ends are on this machine, so they share the clock.
 from __future__ import annotations
 
 import argparse
+import socket
 import subprocess
 import sys
 import tempfile
@@ -87,6 +90,53 @@ def daemon_latency(source: Path, seconds: float) -> tuple[list[float], int]:
         proc.wait(10)
 
 
+def bridge_latency(seconds: float) -> tuple[list[float], list[float]]:
+    """(subscriber, bridge) latencies in ms, one daemon: its frames to a bare Zenoh subscriber here, and
+    through a `physkel bridge vmc` process to a UDP socket here (matched by the bundle's /VMC/Ext/T, the
+    frame's time)."""
+    from pythonosc.osc_packet import OscPacket
+
+    port = free_port()
+    daemon = subprocess.Popen([sys.executable, "-m", "physkel", "serve", "--source", f"replay:{SAMPLE}?loop=1",
+                               "--sensor-id", "bench", "--listen", endpoint(port)],
+                              cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp.bind(("127.0.0.1", 0))
+    udp.settimeout(0.2)
+    bridge = subprocess.Popen([sys.executable, "-m", "physkel", "bridge", "vmc", "--connect", endpoint(port),
+                               "--sensor-id", "bench", "--to", f"127.0.0.1:{udp.getsockname()[1]}"],
+                              cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    walls: dict[float, float] = {}
+    sub_lat: list[float] = []
+    arrivals: list[tuple[float, bytes]] = []
+    try:
+        with session(connect=[endpoint(port)]) as s:
+            def on(sample):
+                now = time.time()
+                m = msgpack.unpackb(bytes(sample.payload), raw=False)
+                walls[float(np.float32(m["t"]))] = m["wall"]
+                sub_lat.append((now - m["wall"]) * 1e3)
+            s.declare_subscriber("physkel/bench/frames", on)
+            end = time.monotonic() + seconds + 3
+            while time.monotonic() < end:
+                try:
+                    data = udp.recv(65536)
+                except socket.timeout:
+                    continue
+                arrivals.append((time.time(), data))
+    finally:
+        for proc in (bridge, daemon):
+            proc.terminate()
+            proc.wait(10)
+        udp.close()
+    lat = []
+    for now, data in arrivals:
+        t = next((m.message.params[0] for m in OscPacket(data).messages if m.message.address == "/VMC/Ext/T"), None)
+        if t in walls:
+            lat.append((now - walls[t]) * 1e3)
+    return sub_lat[30:], lat[30:]
+
+
 def bare_latency(size: int, seconds: float) -> list[float]:
     port = free_port()
     proc = subprocess.Popen([sys.executable, "-c", BARE_PUBLISHER, str(port), str(size), str(seconds + 2)])
@@ -149,6 +199,11 @@ def main() -> None:
             print(f"{bodies} bod{'y' if bodies == 1 else 'ies'} ({size} B, {len(lat)} frames): physkel p50 "
                   f"{p50 * 1e3:.0f} us, p99 {p99 * 1e3:.0f} us; bare zenoh p50 {b50 * 1e3:.0f} us, p99 "
                   f"{b99 * 1e3:.0f} us; physkel adds {(p50 - b50) * 1e3:.0f} us at p50 (target <= 150)")
+    sub, osc = bridge_latency(args.seconds)
+    (s50, s99), (o50, o99) = (np.percentile(sub, (50, 99)), np.percentile(osc, (50, 99)))
+    print(f"bridge vmc, 1 body ({len(osc)} frames): sensor frame to UDP datagram p50 {o50 * 1e3:.0f} us, p99 "
+          f"{o99 * 1e3:.0f} us; bare subscriber of the same daemon p50 {s50 * 1e3:.0f} us, p99 {s99 * 1e3:.0f} us; "
+          f"the bridge adds {(o50 - s50) * 1e3:.0f} us at p50, {(o99 - s99) * 1e3:.0f} us at p99")
     hot, paced = paced_step_cost()
     print(f"pipeline step + encode of one 1-body frame in-process: {hot:.0f} us back to back, {paced:.0f} us "
           f"paced at 30 Hz (idle between frames leaves caches cold)")

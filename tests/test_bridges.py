@@ -183,36 +183,46 @@ def check_vmc(bundles, frames, mirror=False):
     return worst, checked
 
 
-def test_vmc_bones_types_rate_composed_rotations_mirror_and_gone(receiver):
+def test_vmc_bones_types_rate_composed_rotations_mirror_gone_and_daemon_restart(receiver):
     port, sensor = free_port(), "avm"
     mirrored = Receiver()
     try:
-        with physkel(*serve(port, sensor)) as daemon, \
-                physkel(*bridge("vmc", port, sensor, receiver.port)) as plain, \
+        with physkel(*bridge("vmc", port, sensor, receiver.port)) as plain, \
                 physkel(*bridge("vmc", port, sensor, mirrored.port, "--mirror")) as mirror:
-            s = session(connect=[endpoint(port)])
-            try:
-                assert wait_alive(s, sensor)
-                frames = Collector()
-                sub = s.declare_subscriber(f"physkel/{sensor}/frames", frames)
-                assert receiver.wait(90, timeout=40) and mirrored.wait(90, timeout=10)
-                sub.undeclare()
-            finally:
-                s.close()
-            assert terminate(daemon)[0] == 0     # the body vanishes with the daemon: said a second later
+            with physkel(*serve(port, sensor)) as daemon:      # the bridges first: nobody to join yet
+                s = session(connect=[endpoint(port)])
+                try:
+                    assert wait_alive(s, sensor)
+                    frames = Collector()
+                    sub = s.declare_subscriber(f"physkel/{sensor}/frames", frames)
+                    assert frames.wait(1, timeout=30)
+                    first = len(receiver.datagrams)     # bundles from here on have their frame collected too
+                    assert receiver.wait(first + 70, timeout=40) and mirrored.wait(first + 70, timeout=10)
+                    sub.undeclare()
+                finally:
+                    s.close()
+                assert terminate(daemon)[0] == 0     # the body vanishes with the daemon: said a second later
             time.sleep(1.6)
             corrected = corrected_by_time(frames)
+            bundles = receiver.bundles()
+            with physkel(*serve(port, sensor)) as daemon:      # the daemon restarts: the bridge goes on
+                assert receiver.wait(len(bundles) + 10, timeout=40)
+                assert terminate(daemon)[0] == 0
+            assert plain.poll() is None
             assert terminate(plain)[0] == 0 and terminate(mirror)[0] == 0
             stderr = plain.communicate()[1]
-        bundles = receiver.bundles()
         posed = [at for at, m in bundles if m[-2][2][0] == 1]
         assert rate(posed) >= 25
         worst, checked = check_vmc(bundles, corrected)
-        assert checked >= 30 and worst < 3.0
+        assert checked >= 0.8 * len(bundles[first + 1:]) and worst < 3.0
         assert bundles[-1][1][-2][2] == [0, 0, 0, 0]           # gone, said once the frames stopped
+        assert sum(m[-2][2][0] == 0 for _, m in bundles) == 1
         worst_m, checked_m = check_vmc(mirrored.bundles(), corrected, mirror=True)
-        assert checked_m >= 30 and worst_m < 3.0
-        assert [e["body"] for e in events(stderr, "following")] == [corrected[min(corrected)].bodies[0].id]
+        assert checked_m >= 60 and worst_m < 3.0
+        after = receiver.bundles()[len(bundles):]
+        assert sum(m[-2][2] == [1, 3, 0, 1] for _, m in after) >= 10   # posing again after the restart
+        followed = [e["body"] for e in events(stderr, "following")]
+        assert len(followed) >= 2 and followed[0] == corrected[min(corrected)].bodies[0].id
         assert events(stderr, "gone")
     finally:
         mirrored.close()
@@ -226,21 +236,34 @@ def unity_euler_matrix(e):
     return ry @ rx @ rz          # Unity's Quaternion.Euler: z first, then x, then y
 
 
-def test_vrchat_trackers(receiver):
+def test_vrchat_and_vmt_trackers(receiver):
     port, sensor = free_port(), "avr"
-    with physkel(*serve(port, sensor)) as daemon, \
-            physkel(*bridge("vrchat", port, sensor, receiver.port, "--floor", "1.25", "--scale", "1.1")) as br:
-        s = session(connect=[endpoint(port)])
-        try:
-            assert wait_alive(s, sensor)
-            frames = Collector()
-            sub = s.declare_subscriber(f"physkel/{sensor}/frames", frames)
-            assert receiver.wait(90, timeout=40)
-            sub.undeclare()
-        finally:
-            s.close()
-        assert terminate(br)[0] == 0 and terminate(daemon)[0] == 0
-    bundles = receiver.bundles()
+    vmt = Receiver()
+    try:
+        with physkel(*serve(port, sensor)) as daemon, \
+                physkel(*bridge("vrchat", port, sensor, receiver.port, "--floor", "1.25", "--scale", "1.1")) as br, \
+                physkel(*bridge("vmt", port, sensor, vmt.port, "--floor", "0.8")) as bt:
+            s = session(connect=[endpoint(port)])
+            try:
+                assert wait_alive(s, sensor)
+                frames = Collector()
+                sub = s.declare_subscriber(f"physkel/{sensor}/frames", frames)
+                assert frames.wait(1, timeout=30)
+                first = len(receiver.datagrams)         # bundles from here on have their frame collected too
+                assert receiver.wait(first + 70, timeout=40) and vmt.wait(70, timeout=10)
+                sub.undeclare()
+            finally:
+                s.close()
+            assert terminate(daemon)[0] == 0           # the body vanishes with the daemon
+            time.sleep(1.6)
+            assert terminate(br)[0] == 0 and terminate(bt)[0] == 0
+        check_vrchat(receiver.bundles(), first, list(map(decode_frame, frames.payloads)))
+        check_vmt(vmt.bundles())
+    finally:
+        vmt.close()
+
+
+def check_vrchat(bundles, first, corrected):
     expected = [f"/tracking/trackers/{n}/{w}" for n in [*map(str, range(1, 9)), "head"]
                 for w in ("position", "rotation")]
     for _, messages in bundles:
@@ -251,62 +274,37 @@ def test_vrchat_trackers(receiver):
     assert 25 <= r <= 61
     # positions: Unity axes, lifted by the floor and scaled; rotations: the upper arm (tracker 7) and the
     # hip (tracker 1) turn the T-pose directions onto the corrected bones
-    corrected = list(map(decode_frame, frames.payloads))
-    hips = np.array([f.bodies[0].joints[0] for f in corrected], float)
+    bundles = bundles[first + 1:]
+    n = KINECT_V2.index
+    at = [n(j) for j in ("SpineBase", "SpineShoulder", "AnkleLeft", "AnkleRight", "KneeLeft", "KneeRight",
+                         "ElbowLeft", "ElbowRight", "Head")]
+    expect = np.array([f.bodies[0].joints[at] for f in corrected], float) @ M    # (frames, 9, 3) Unity
     checked = 0
     for _, messages in bundles:
         got = dict((a, np.array(args)) for a, _, args in messages)
-        hip = got["/tracking/trackers/1/position"] / 1.1 - (0, 1.25, 0)
-        i = int(np.argmin(np.linalg.norm(hips @ M - hip, axis=1)))
-        if np.linalg.norm(hips[i] @ M - hip) > 1e-4:
+        pos = np.array([got[f"/tracking/trackers/{a}/position"] for a in [*map(str, range(1, 9)), "head"]])
+        err = np.abs(expect - (pos / 1.1 - (0, 1.25, 0))).max(axis=(1, 2))
+        i = int(np.argmin(err))
+        if err[i] > 1e-4:       # every tracker where its joint is, lifted by the floor and scaled
             continue
         j = corrected[i].bodies[0].joints.astype(float)
-        n = KINECT_V2.index
         arm = M @ (j[n("ElbowLeft")] - j[n("ShoulderLeft")])
         assert angle(unity_euler_matrix(got["/tracking/trackers/7/rotation"]) @ LEFT, arm) < 3.0
         spine = M @ (j[n("SpineMid")] - j[n("SpineBase")])
         assert angle(unity_euler_matrix(got["/tracking/trackers/1/rotation"]) @ UP, spine) < 10.0
-        np.testing.assert_allclose(got["/tracking/trackers/3/position"] / 1.1 - (0, 1.25, 0),
-                                   M @ j[n("AnkleLeft")], atol=1e-4)
         checked += 1
     assert checked >= 0.8 * len(bundles)
 
 
-def test_vmt_trackers_and_disable_when_gone(receiver):
-    port, sensor = free_port(), "avt"
-    with physkel(*serve(port, sensor)) as daemon, \
-            physkel(*bridge("vmt", port, sensor, receiver.port, "--floor", "0.8")) as br:
-        assert receiver.wait(90, timeout=40)
-        assert terminate(daemon)[0] == 0         # the body vanishes with the daemon
-        time.sleep(1.6)
-        assert terminate(br)[0] == 0
-    bundles = receiver.bundles()
+def check_vmt(bundles):
     on = [(at, m) for at, m in bundles if m[0][2][1] == 1]
     for _, messages in bundles:
         assert [a for a, _, _ in messages] == ["/VMT/Room/Unity"] * 8
         assert all(tags == ",ii" + "f" * 8 for _, tags, _ in messages)
         assert [args[0] for _, _, args in messages] == list(range(8))
         assert all(args[2] == 0.0 and abs(np.linalg.norm(args[6:]) - 1) < 1e-5 for _, _, args in messages)
-    assert len(on) >= 30 and rate([at for at, _ in on]) >= 25
+    assert len(on) >= 60 and rate([at for at, _ in on]) >= 25
     feet = np.array([[m[2][2][4], m[3][2][4]] for _, m in on])      # y of the feet trackers
     assert (feet > 0.8 - 1.5).all() and (feet < 0.8 + 0.5).all()
     assert bundles[-1][1][0][2][1] == 0 and all(args[1] == 0 for _, _, args in bundles[-1][1])
     assert sum(m[0][2][1] == 0 for _, m in bundles) == 1         # disabled once
-
-
-def test_bridge_survives_the_daemon_restarting(receiver):
-    port, sensor = free_port(), "avs"
-    with physkel(*bridge("vmc", port, sensor, receiver.port)) as br:   # the bridge first: nobody to join yet
-        with physkel(*serve(port, sensor)) as daemon:
-            assert receiver.wait(20, timeout=40)
-            assert terminate(daemon)[0] == 0
-        first = len(receiver.bundles())
-        time.sleep(1.5)
-        assert receiver.bundles()[-1][1][-2][2] == [0, 0, 0, 0]      # gone while the daemon is down
-        with physkel(*serve(port, sensor)) as daemon:
-            assert receiver.wait(first + 30, timeout=40)
-            assert terminate(daemon)[0] == 0
-        assert br.poll() is None
-        assert terminate(br)[0] == 0
-        stderr = br.communicate()[1]
-    assert len(events(stderr, "following")) >= 2 and len(events(stderr, "gone")) >= 1
