@@ -308,3 +308,36 @@ def check_vmt(bundles):
     assert (feet > 0.8 - 1.5).all() and (feet < 0.8 + 0.5).all()
     assert bundles[-1][1][0][2][1] == 0 and all(args[1] == 0 for _, _, args in bundles[-1][1])
     assert sum(m[0][2][1] == 0 for _, m in bundles) == 1         # disabled once
+
+
+def test_body_selection():
+    from physkel.dynamics.frames import CorrectedBody, CorrectedFrame
+    from physkel.service.bridges.follow import Follow, parse_target
+
+    def body(bid, z):
+        j = np.zeros((25, 3), np.float32)
+        j[:, 2] = z
+        return CorrectedBody(bid, j, j, np.zeros(25, np.uint8), np.zeros(25, np.float32),
+                             orient=np.tile(np.float32([0, 0, 0, 1]), (25, 1)))
+
+    def frame(*bodies):
+        return CorrectedFrame(0, 0.0, "kinect_v2", "s", bodies)
+
+    near = Follow("nearest")
+    assert near.choose(frame(body(1, 3.0), body(2, 2.0))).id == 2            # the nearest
+    assert near.choose(frame(body(1, 1.5), body(2, 2.0))).id == 2            # kept while it is seen
+    assert near.choose(frame(body(1, 1.5), body(3, 1.0))).id == 3            # gone: the nearest again
+    assert near.choose(frame()) is None and near.current is None
+    by_id = Follow("1")
+    assert by_id.choose(frame(body(2, 1.0))) is None
+    assert by_id.choose(frame(body(2, 1.0), body(1, 4.0))).id == 1
+    j = body(5, 1.0).joints
+    no_orient = frame(CorrectedBody(5, j, j, np.zeros(25, np.uint8), np.zeros(25, np.float32)))
+    assert Follow("nearest").choose(no_orient) is None                       # nothing to send without orient
+    for bad in ("near", "-1", "1.5"):
+        with pytest.raises(ValueError, match=r"^--body"):
+            Follow(bad)
+    assert parse_target("127.0.0.1:39539") == ("127.0.0.1", 39539)
+    for bad in ("127.0.0.1", ":9000", "host:0", "host:x"):
+        with pytest.raises(ValueError, match=r"^--to"):
+            parse_target(bad)
