@@ -192,7 +192,7 @@ def test_vmc_bones_types_rate_composed_rotations_mirror_gone_and_daemon_restart(
             with physkel(*serve(port, sensor)) as daemon:      # the bridges first: nobody to join yet
                 s = session(connect=[endpoint(port)])
                 try:
-                    assert wait_alive(s, sensor)
+                    assert wait_alive(s, sensor, timeout=120)   # a first run compiles the kernels
                     frames = Collector()
                     sub = s.declare_subscriber(f"physkel/{sensor}/frames", frames)
                     assert frames.wait(1, timeout=30)
@@ -245,7 +245,7 @@ def test_vrchat_and_vmt_trackers(receiver):
                 physkel(*bridge("vmt", port, sensor, vmt.port, "--floor", "0.8")) as bt:
             s = session(connect=[endpoint(port)])
             try:
-                assert wait_alive(s, sensor)
+                assert wait_alive(s, sensor, timeout=120)   # a first run compiles the kernels
                 frames = Collector()
                 sub = s.declare_subscriber(f"physkel/{sensor}/frames", frames)
                 assert frames.wait(1, timeout=30)
