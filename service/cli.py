@@ -144,7 +144,8 @@ def bridge_options(p: argparse.ArgumentParser) -> None:
 
 
 def describe_sensors() -> list[str]:
-    """One line per supported sensor on the USB bus (what opens it, what is missing), then OpenNI2's view."""
+    """One line per supported sensor on the USB bus (what opens it, what is missing), then OpenNI2's,
+libfreenect's and the webcams' view."""
     from physkel.drivers import usb as usb_driver
 
     found = usb_driver.scan()
@@ -162,6 +163,18 @@ def describe_sensors() -> list[str]:
         lines += [f"OpenNI2 device {d.uri}: {d.vendor} {d.name}" for d in devices] or ["OpenNI2: no devices"]
     except (ImportError, OSError, RuntimeError, ValueError) as e:
         lines.append(f"OpenNI2: {e}")
+    from physkel.drivers import freenect
+    from physkel.drivers.vision.sources import webcams
+
+    try:
+        kinects = freenect.devices()
+        lines += [f"libfreenect device freenect:{d.index}" + (f" (serial {d.serial})" if d.serial else "") +
+                  ": Kinect v1 colour + depth, skeletons by the image tracker" for d in kinects] or \
+            ["libfreenect: no Kinect v1"]
+    except freenect.FreenectError as e:
+        lines.append(f"libfreenect: {e}")
+    lines += [f"webcam {dev} ({name}): skeletons by the image tracker (--source webcam:{dev})"
+              for dev, name in webcams()] or ["webcams: none (/dev/video*)"]
     return lines
 
 
@@ -235,7 +248,8 @@ def build_parser() -> argparse.ArgumentParser:
                             ("demo", _demo, "serve the bundled sample recording in a loop (no sensor needed)")):
         p = sub.add_parser(name, help=text)
         if name == "serve":
-            p.add_argument("--source", help="auto | replay:PATH[?speed=S&loop=1] (default: the config's)")
+            p.add_argument("--source", help="auto | replay:PATH[?speed=S&loop=1] | openni2:[URI] | freenect[:INDEX] | "
+                                            "webcam[:/dev/videoN] | video:PATH[?fps=F&loop=1] (default: the config's)")
         p.add_argument("--sensor-id", help="sensor name in the key expressions (default: the config's)")
         zenoh_options(p)
         p.set_defaults(run=run)
@@ -247,7 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     zenoh_options(p)
     p.set_defaults(run=_record)
 
-    p = sub.add_parser("devices", help="list supported sensors on the USB bus and OpenNI2's devices")
+    p = sub.add_parser("devices", help="list supported sensors on the USB bus, OpenNI2's and libfreenect's devices "
+                                       "and webcams")
     p.set_defaults(run=_devices)
     p = sub.add_parser("tilt", help="tilt a Kinect v1's motor (degrees, within +-31)")
     p.add_argument("degrees", type=float)

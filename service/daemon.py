@@ -27,8 +27,9 @@ RETRY = (0.5, 5.0)    # s: first and longest wait before reopening a lost sensor
 
 
 def open_source(spec: str):
-    """The driver for a source spec: replay:PATH, openni2:[URI] (OpenNI2 + NiTE2 skeletons), or auto (the
-    first usable live sensor; if none, say which were found and why each cannot be used)."""
+    """The driver for a source spec: replay:PATH, openni2:[URI] (OpenNI2 + NiTE2 skeletons), freenect[:INDEX],
+    webcam[:/dev/videoN], video:PATH[?fps=F&loop=1] (the image tracker), or auto (the first usable live
+    sensor, saying which it chose and why the others were skipped)."""
     if spec.startswith("replay:"):
         from physkel.service.replay import parse
 
@@ -37,22 +38,16 @@ def open_source(spec: str):
         from physkel.drivers.openni2 import NiteSource
 
         return NiteSource(spec[len("openni2:"):] or None)
+    if spec.split(":", 1)[0] in ("freenect", "webcam", "video"):
+        from physkel.drivers.vision.sources import open_vision_source
+
+        return open_vision_source(spec)
     if spec == "auto":
-        from physkel.drivers import usb
+        from physkel.drivers.auto import open_auto
 
-        found = usb.scan()
-        if any(f.openable for f in found):
-            from physkel.drivers.openni2 import NiteSource
-
-            source = NiteSource()
-            if any(f.product == 0x02B0 for f in found):    # a Kinect v1: its accelerometer knows gravity
-                source.accelerometer = usb.GravityMonitor(usb.KinectMotor())
-            return source
-        seen = "; ".join(f"{f.name}: {'; '.join(f.missing) or f.note}" for f in found)
-        raise ValueError("source auto: no usable live sensor" + (f" ({seen})" if seen else
-                         f" (none of the supported sensors is on the USB bus{'; ' + found.note if found.note else ''})")
-                         + "; use --source replay:PATH, or `physkel demo` for the bundled sample")
-    raise ValueError(f"source {spec!r}: unknown; expected auto, openni2:[URI] or replay:PATH[?speed=S&loop=1]")
+        return open_auto()
+    raise ValueError(f"source {spec!r}: unknown; expected auto, openni2:[URI], freenect[:INDEX], "
+                     f"webcam[:/dev/videoN], video:PATH[?fps=F&loop=1] or replay:PATH[?speed=S&loop=1]")
 
 
 class Stats:
@@ -114,7 +109,7 @@ class Daemon:
                         log.info("sensor back", extra={"event": "sensor_back"})
                         self.state, wait = "running", RETRY[0]
                     self._publish(publisher, frame, time.time())
-                if isinstance(self.source, Replay):
+                if isinstance(self.source, Replay) or getattr(self.source, "ends", False):
                     self.state = "ended"
                     return
                 raise RuntimeError("the sensor stopped delivering frames")
