@@ -89,8 +89,10 @@ def _string(v):
 
 
 def _source(v):
-    if not isinstance(v, str) or not (v == "auto" or v.startswith(("replay:", "openni2:"))):
-        raise ValueError(f'expected "auto", "openni2:[URI]" or "replay:PATH[?speed=S&loop=1]", got {v!r}')
+    if not isinstance(v, str) or not (v in ("auto", "freenect", "webcam") or
+                                      v.startswith(("replay:", "openni2:", "freenect:", "webcam:", "video:"))):
+        raise ValueError(f'expected "auto", "openni2:[URI]", "freenect[:INDEX]", "webcam[:/dev/videoN]", '
+                         f'"video:PATH[?fps=F&loop=1]" or "replay:PATH[?speed=S&loop=1]", got {v!r}')
     return v
 
 
