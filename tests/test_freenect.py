@@ -1,0 +1,152 @@
+"""The libfreenect binding through the real libfreenect API, served by fakenect (Debian's libfreenect0.5
+ships it: a drop-in libfreenect.so that replays a dump) from a dump made here: a shared photograph as the
+colour image, synthetic raw depth with holes, accelerometer records. The dynamic linker picks fakenect by
+LD_LIBRARY_PATH, so each check runs in its own process: the binding alone, then the daemon tracking the
+dump to a real Zenoh subscriber. (fakenect stands in for the Kinect, the one piece of hardware that
+cannot be here.)"""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from physkel.drivers import freenect
+from physkel.dynamics.layouts import KINECT_V2
+from physkel.service.protocol import parse_frame
+
+from service_helpers import REPO, Collector, endpoint, free_port, physkel, session, terminate, wait_alive
+
+FAKENECT = Path(freenect.FAKENECT_DIR) / freenect.SONAME
+PHOTO = "COCO_val2014_000000000564.jpg"      # a tennis player running at the camera
+DEPTH_M = 3.0                                 # the synthetic scene: everything 3 m from the depth camera
+ACCEL = (0, 809, 128)                         # counts: a Kinect tilted up by ~9 degrees
+
+pytestmark = pytest.mark.skipif(not FAKENECT.exists(), reason=f"{FAKENECT} missing: apt-get install libfreenect0.5")
+
+
+def fakenect_env(dump: Path) -> dict:
+    return {"LD_LIBRARY_PATH": f"{freenect.FAKENECT_DIR}:{os.environ.get('LD_LIBRARY_PATH', '')}",
+            "FAKENECT_PATH": str(dump)}
+
+
+def colour_image(shared_data) -> np.ndarray:
+    """The photograph letterboxed into 640x480 RGB."""
+    import cv2
+
+    bgr = cv2.imread(str(shared_data / "images" / "coco" / PHOTO))
+    if bgr is None:
+        pytest.skip(f"{PHOTO} not in ../shared/data/images/coco")
+    scale = min(640 / bgr.shape[1], 480 / bgr.shape[0])
+    small = cv2.resize(bgr, (int(bgr.shape[1] * scale), int(bgr.shape[0] * scale)), interpolation=cv2.INTER_AREA)
+    out = np.zeros((480, 640, 3), np.uint8)
+    y0, x0 = (480 - small.shape[0]) // 2, (640 - small.shape[1]) // 2
+    out[y0:y0 + small.shape[0], x0:x0 + small.shape[1]] = cv2.cvtColor(small, cv2.COLOR_BGR2RGB)
+    return out
+
+
+def make_dump(folder: Path, rgb: np.ndarray, seconds: float) -> np.ndarray:
+    """A fakenect dump of `seconds` at 30 Hz: one colour and one depth file, each record a hard link to
+    them under its own timestamped name (fakenect paces by the names). Returns the raw depth written."""
+    rng = np.random.default_rng(0)
+    depth_mm = np.full((480, 640), int(DEPTH_M * 1000), np.uint16)
+    depth_mm[rng.random(depth_mm.shape) < 0.1] = 0         # holes
+    raw = freenect.raw_from_mm(depth_mm)
+    freenect.write_fakenect_frame(folder, 1000.0, rgb=rgb, depth_raw=raw, accel_counts=ACCEL)
+    first = (folder / "INDEX.txt").read_text().split()
+    by_kind = {name[0]: folder / name for name in first}
+    lines = list(first)
+    for k in range(1, int(seconds * 30)):
+        t = 1000.0 + k / 30
+        for kind in ("d", "r") + (("a",) if k % 10 == 0 else ()):
+            name = f"{kind}-{t:.6f}-{k}{by_kind[kind].suffix}"
+            os.link(by_kind[kind], folder / name)
+            lines.append(name)
+    (folder / "INDEX.txt").write_text("\n".join(lines) + "\n")
+    return raw
+
+
+READER = """
+import json, sys, time
+import numpy as np
+from physkel.drivers import freenect, usb
+devices = freenect.devices()
+cam = freenect.Camera(0)
+monitor = usb.GravityMonitor(cam.motor, period=0.02)
+frames = [cam.read(5.0) for _ in range(5)]
+deadline = time.monotonic() + 5
+while monitor.gravity is None and time.monotonic() < deadline:
+    time.sleep(0.02)
+f = frames[-1]
+print(json.dumps({"devices": len(devices), "registered": cam.registered, "rgb_sum": int(f.rgb.astype(np.int64).sum()),
+                  "rgb_shape": list(f.rgb.shape), "depth_valid": float((f.depth > 0).mean()),
+                  "depth_median": float(np.median(f.depth[f.depth > 0])), "state": list(cam.motor.read_state().raw),
+                  "gravity": None if monitor.gravity is None else monitor.gravity.tolist()}))
+monitor.stop()
+cam.close()
+"""
+
+
+def test_binding_reads_colour_registered_depth_and_gravity_from_libfreenect(tmp_path, shared_data):
+    rgb = colour_image(shared_data)
+    make_dump(tmp_path / "dump", rgb, seconds=3)
+    out = subprocess.run([sys.executable, "-c", READER], cwd=REPO, capture_output=True, text=True, timeout=120,
+                         env={**os.environ, **fakenect_env(tmp_path / "dump")})
+    assert out.returncode == 0, out.stderr[-2000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["devices"] == 1 and got["rgb_shape"] == [480, 640, 3]
+    assert got["rgb_sum"] == int(rgb.astype(np.int64).sum())           # the photograph, byte for byte
+    assert not got["registered"]                                       # fakenect 0.5.3 offers raw 11-bit only
+    # raw depth registered onto the colour image: the 3 m plane seen from the colour camera, which sits
+    # 1.1 cm in front of the depth camera (DEPTH_TO_RGB_T), holes kept as holes
+    assert got["depth_median"] == pytest.approx(DEPTH_M * 1000 - 11, abs=15)
+    assert 0.5 < got["depth_valid"] < 0.95
+    assert got["state"] == list(ACCEL)
+    expected = -np.array(ACCEL) / freenect.COUNTS_PER_G * 9.80665     # gravity = -reading (usb docstring)
+    np.testing.assert_allclose(got["gravity"], expected, atol=1e-6)
+
+
+def test_software_registration_of_a_plane():
+    raw = freenect.raw_from_mm(np.full((480, 640), 2000, np.uint16))
+    out = np.zeros((480, 640), np.uint16)
+    freenect.register_raw(raw, out)
+    valid = out > 0
+    assert valid.mean() > 0.7
+    assert abs(np.median(out[valid]) - 2000 + 11) <= 6
+    assert (freenect.raw_from_mm(np.array([0])) == freenect.RAW_NO_VALUE).all()
+
+
+def test_freenect_dump_tracked_through_the_daemon_to_a_subscriber(tmp_path, shared_data):
+    rgb = colour_image(shared_data)
+    make_dump(tmp_path / "dump", rgb, seconds=40)
+    port = free_port()
+    with physkel("serve", "--source", "freenect:0", "--listen", endpoint(port), "--sensor-id", "fk",
+                 env=fakenect_env(tmp_path / "dump")) as proc:
+        s = session(connect=[endpoint(port)])
+        try:
+            assert wait_alive(s, "fk", timeout=60)
+            frames = Collector()
+            sub = s.declare_subscriber("physkel/fk/frames", frames)
+            assert frames.wait(10, timeout=60), len(frames.messages)
+            sub.undeclare()
+        finally:
+            s.close()
+        code, _ = terminate(proc)
+        assert code == 0
+    with_body = 0
+    for message in frames.messages:
+        f, tracks = parse_frame(message)
+        assert f.layout == "kinect_v2" and f.sensor == "fk" and len(f.bodies) <= 1
+        if not f.bodies:
+            continue
+        with_body += 1
+        raw = f.bodies[0].raw.astype(np.float64)
+        assert np.isfinite(f.bodies[0].joints).all()
+        j = {name: raw[KINECT_V2.index(name)] for name in ("ShoulderLeft", "ShoulderRight", "Head", "SpineBase")}
+        assert j["ShoulderLeft"][0] < j["ShoulderRight"][0]            # facing the sensor: left is at -x
+        assert j["Head"][1] > j["SpineBase"][1] + 0.2
+        # depth from the registered depth image: the plane, pushed to the joint centres
+        assert abs(j["SpineBase"][2] - (DEPTH_M - 0.011 + 0.039)) < 0.05
+    assert with_body >= 0.9 * len(frames.messages)
