@@ -1,0 +1,110 @@
+"""The image skeleton tracker's cost and the live path's latency.
+
+1. Tracker time per 640x480 frame on one core (this process pinned to CPU 0): PoseTracker in tracking mode
+   (what cameras and videos run), split into MediaPipe's own processing and our lifting + mapping, next to
+   the same tracker in static mode (the person detector on every frame) as the reference of this run.
+2. Capture -> published latency: a real daemon (`serve --source freenect:0`) on fakenect replaying a dump
+   of a photograph with synthetic depth; the subscriber takes time.monotonic() - t of every frame (t is
+   the monotonic time the colour frame reached the driver; both processes share CLOCK_MONOTONIC).
+
+    python benchmarks/tracker.py [--frames 60] [--seconds 15]
+
+Needs ../shared/data/images/coco (the photograph) and Debian's libfreenect0.5 (fakenect).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+from service_helpers import Collector, endpoint, free_port, physkel, session, terminate, wait_alive   # noqa: E402
+from test_freenect import colour_image, fakenect_env, make_dump                                      # noqa: E402
+
+SHARED = REPO.parent / "shared" / "data"
+
+
+def tracker_times(rgb: np.ndarray, frames: int, static: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame seconds of PoseTracker.track and of MediaPipe's process() alone."""
+    from physkel.drivers import freenect
+    from physkel.drivers.vision.tracker import PoseTracker
+
+    tracker = PoseTracker(static=static)
+    intr = np.array(freenect.KINECT_V1_RGB)
+    depth = np.full(rgb.shape[:2], 3000, np.uint16)
+    tracker.track(rgb, intr, depth)                     # graph start, numba load
+    total, mediapipe = [], []
+    for _ in range(frames):
+        t0 = time.perf_counter()
+        tracker._pose.process(rgb)
+        t1 = time.perf_counter()
+        tracker.track(rgb, intr, depth)
+        t2 = time.perf_counter()
+        mediapipe.append(t1 - t0)
+        total.append(t2 - t1)
+    tracker.close()
+    return np.array(total), np.array(mediapipe)
+
+
+def latency(rgb: np.ndarray, seconds: float) -> np.ndarray:
+    with tempfile.TemporaryDirectory() as tmp:
+        make_dump(Path(tmp) / "dump", rgb, seconds=seconds + 60)
+        port = free_port()
+        delays = []
+
+        class Stamp(Collector):
+            def __call__(self, sample):
+                now = time.monotonic()
+                super().__call__(sample)
+                delays.append(now - self.messages[-1]["t"])
+
+        with physkel("serve", "--source", "freenect:0", "--listen", endpoint(port), "--sensor-id", "bench",
+                     env=fakenect_env(Path(tmp) / "dump")) as proc:
+            s = session(connect=[endpoint(port)])
+            try:
+                if not wait_alive(s, "bench", timeout=90):
+                    raise SystemExit("the daemon did not come up")
+                frames = Stamp()
+                sub = s.declare_subscriber("physkel/bench/frames", frames)
+                time.sleep(seconds)
+                sub.undeclare()
+            finally:
+                s.close()
+            terminate(proc)
+        return np.array(delays[5:])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--seconds", type=float, default=15.0)
+    args = ap.parse_args()
+    rgb = colour_image(SHARED)
+    os.sched_setaffinity(0, {0})
+    print(f"tracker on one core (CPU 0), 640x480, {args.frames} frames; load average {os.getloadavg()[0]:.1f}")
+    for static in (False, True):
+        total, mp = tracker_times(rgb, args.frames, static)
+        lift = total - mp
+        print(f"  {'static (detector every frame), reference' if static else 'tracking mode':42s} "
+              f"median {np.median(total) * 1e3:6.1f} ms  p90 {np.percentile(total, 90) * 1e3:6.1f} ms  "
+              f"-> {1 / np.median(total):5.1f} fps; MediaPipe {np.median(mp) * 1e3:.1f} ms, "
+              f"ours (lift + map) {max(np.median(lift), 0) * 1e3:.2f} ms")
+        if not static:
+            tracking = np.median(total)
+        else:
+            print(f"  tracking / static: {tracking / np.median(total):.2f}")
+    os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+    d = latency(rgb, args.seconds)
+    print(f"capture -> subscriber (daemon on fakenect, 30 Hz colour + depth, {len(d)} frames): "
+          f"p50 {np.median(d) * 1e3:.1f} ms  p90 {np.percentile(d, 90) * 1e3:.1f} ms  "
+          f"p99 {np.percentile(d, 99) * 1e3:.1f} ms; published {len(d) / args.seconds:.1f} frames/s")
+
+
+if __name__ == "__main__":
+    main()
