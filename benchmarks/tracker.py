@@ -30,26 +30,30 @@ from test_freenect import colour_image, fakenect_env, make_dump                 
 SHARED = REPO.parent / "shared" / "data"
 
 
-def tracker_times(rgb: np.ndarray, frames: int, static: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame seconds of PoseTracker.track and of MediaPipe's process() alone."""
+def tracker_times(rgb: np.ndarray, frames: int, static: bool) -> tuple[np.ndarray, float]:
+    """Per-frame seconds of PoseTracker.track (with a registered depth image), and the median seconds of
+    our part alone: the depth lifting and the kinect_v2 mapping on the last frame's landmarks."""
     from physkel.drivers import freenect
+    from physkel.drivers.vision import skeleton
     from physkel.drivers.vision.tracker import PoseTracker
 
     tracker = PoseTracker(static=static)
     intr = np.array(freenect.KINECT_V1_RGB)
     depth = np.full(rgb.shape[:2], 3000, np.uint16)
     tracker.track(rgb, intr, depth)                     # graph start, numba load
-    total, mediapipe = [], []
+    total = []
     for _ in range(frames):
         t0 = time.perf_counter()
-        tracker._pose.process(rgb)
-        t1 = time.perf_counter()
         tracker.track(rgb, intr, depth)
-        t2 = time.perf_counter()
-        mediapipe.append(t1 - t0)
-        total.append(t2 - t1)
+        total.append(time.perf_counter() - t0)
+    ours, out = [], np.zeros((25, 3))
+    for _ in range(200):
+        t0 = time.perf_counter()
+        skeleton.lift_depth(tracker._px, tracker._world, depth, intr, tracker._cam, tracker._measured, tracker._buf)
+        skeleton.to_kinect(tracker._cam, skeleton.MP_TO_KINECT, out)
+        ours.append(time.perf_counter() - t0)
     tracker.close()
-    return np.array(total), np.array(mediapipe)
+    return np.array(total), float(np.median(ours))
 
 
 def latency(rgb: np.ndarray, seconds: float) -> np.ndarray:
@@ -89,12 +93,10 @@ def main() -> None:
     os.sched_setaffinity(0, {0})
     print(f"tracker on one core (CPU 0), 640x480, {args.frames} frames; load average {os.getloadavg()[0]:.1f}")
     for static in (False, True):
-        total, mp = tracker_times(rgb, args.frames, static)
-        lift = total - mp
+        total, ours = tracker_times(rgb, args.frames, static)
         print(f"  {'static (detector every frame), reference' if static else 'tracking mode':42s} "
               f"median {np.median(total) * 1e3:6.1f} ms  p90 {np.percentile(total, 90) * 1e3:6.1f} ms  "
-              f"-> {1 / np.median(total):5.1f} fps; MediaPipe {np.median(mp) * 1e3:.1f} ms, "
-              f"ours (lift + map) {max(np.median(lift), 0) * 1e3:.2f} ms")
+              f"-> {1 / np.median(total):5.1f} fps; of which depth lifting + mapping {ours * 1e6:.0f} us")
         if not static:
             tracking = np.median(total)
         else:

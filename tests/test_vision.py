@@ -3,6 +3,9 @@
 pelvis, bone lengths of a human; the depth lifting against a synthetic depth image with holes and a wall
 behind the body; and `video:` of the photographs through a real daemon to a real Zenoh subscriber."""
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -14,7 +17,7 @@ from physkel.drivers.vision.sources import VideoSource, parse_video
 from physkel.drivers.vision.tracker import PoseTracker, intrinsics_for
 from physkel.service.protocol import parse_frame
 
-from service_helpers import Collector, endpoint, free_port, physkel, session, terminate, wait_alive
+from service_helpers import REPO, Collector, endpoint, free_port, physkel, session, terminate, wait_alive
 
 # What a person sees in each photograph: which way the body faces, in the camera frame (x to the sensor's
 # left, y up, z away): "camera" = towards the sensor (-z), "image left" = +x, "image right" = -x.
@@ -176,3 +179,26 @@ def test_video_of_the_photographs_through_the_daemon_to_a_subscriber(coco):
         seen.add(name)
     assert seen == set(names)
     assert not math.isnan(frames.messages[-1]["t"])
+
+
+def test_without_the_vision_extra_one_line_says_what_to_install(tmp_path):
+    """mediapipe made unimportable in a fresh process: the CLI stops with one line naming the extra."""
+    code = ("import sys; sys.modules['mediapipe'] = None; from physkel.service.cli import main; "
+            f"sys.exit(main(['serve', '--source', 'video:{tmp_path}']))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    lines = [l for l in out.stderr.splitlines() if l.startswith("physkel serve:")]
+    assert len(lines) == 1 and "pip install 'physkel[vision]'" in lines[0] and "Traceback" not in out.stderr
+
+
+def test_auto_says_why_each_kind_of_sensor_was_skipped():
+    """No sensor, Kinect or webcam on this machine: auto names all three reasons in one line."""
+    out = subprocess.run([sys.executable, "-m", "physkel", "serve", "--source", "auto"], cwd=REPO,
+                         capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PHYSKEL_LOGGING_FORMAT": "json"})
+    if out.returncode != 2:
+        pytest.skip("a live sensor is attached here")
+    line = [l for l in out.stderr.splitlines() if l.startswith("physkel serve:")]
+    assert len(line) == 1
+    for kind in ("NiTE2:", "libfreenect", "webcam"):
+        assert kind in line[0]

@@ -21,7 +21,7 @@ from urllib.parse import parse_qs
 import numpy as np
 
 from physkel.dynamics.frames import Frame
-from physkel.drivers.vision import require_cv2
+from physkel.drivers.vision import require_cv2, require_mediapipe
 from physkel.drivers.vision.tracker import PoseTracker, intrinsics_for
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp"}
@@ -29,8 +29,8 @@ LAYOUT = "kinect_v2"
 
 
 class _Tracked:
-    """Shared loop: grab an image, track it, yield a Frame; `_grab()` returns (t, rgb, depth, intrinsics)
-    or None at the end."""
+    """Shared loop: grab an image, track it, yield a Frame. Each source defines `_grab()`, returning
+    (t, rgb, depth or None, intrinsics) or None at the end, and `_release()`."""
 
     layout = LAYOUT
     ends = False
@@ -53,12 +53,6 @@ class _Tracked:
         finally:
             self._release()
             self.tracker.close()
-
-    def _grab(self):
-        raise NotImplementedError
-
-    def _release(self) -> None:
-        raise NotImplementedError
 
 
 class FreenectSource(_Tracked):
@@ -195,7 +189,10 @@ def parse_video(spec: str) -> tuple[str, float | None, bool]:
 
 
 def open_vision_source(spec: str):
-    """The source for freenect[:INDEX], webcam[:/dev/videoN] or video:PATH[?fps=F&loop=1]."""
+    """The source for freenect[:INDEX], webcam[:/dev/videoN] or video:PATH[?fps=F&loop=1]. A missing
+    vision extra is said first, before anything about the device or path."""
+    require_mediapipe()
+    require_cv2()
     if spec == "freenect" or spec.startswith("freenect:"):
         index = spec.partition(":")[2] or "0"
         if not index.isdigit():
