@@ -56,6 +56,29 @@ def tracker_times(rgb: np.ndarray, frames: int, static: bool) -> tuple[np.ndarra
     return np.array(total), float(np.median(ours))
 
 
+def bare_network(frames: int) -> float | None:
+    """Median seconds of one pass of the bundled landmark network alone (256x256 input) through
+    ai-edge-litert on one thread, if that is installed: the floor an own pre/post-processing could reach."""
+    try:
+        from ai_edge_litert.interpreter import Interpreter
+    except ImportError:
+        return None
+    import mediapipe
+
+    model = Path(mediapipe.__file__).parent / "modules/pose_landmark/pose_landmark_full.tflite"
+    net = Interpreter(model_path=str(model), num_threads=1)
+    net.allocate_tensors()
+    entry = net.get_input_details()[0]
+    x = np.random.default_rng(0).random(entry["shape"], dtype=np.float32)
+    times = []
+    for _ in range(frames + 1):
+        t0 = time.perf_counter()
+        net.set_tensor(entry["index"], x)
+        net.invoke()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times[1:]))
+
+
 def latency(rgb: np.ndarray, seconds: float) -> np.ndarray:
     with tempfile.TemporaryDirectory() as tmp:
         make_dump(Path(tmp) / "dump", rgb, seconds=seconds + 60)
@@ -101,6 +124,10 @@ def main() -> None:
             tracking = np.median(total)
         else:
             print(f"  tracking / static: {tracking / np.median(total):.2f}")
+    bare = bare_network(args.frames)
+    print("  the landmark network alone (ai-edge-litert, 1 thread): " +
+          (f"median {bare * 1e3:.1f} ms -> tracking mode is {tracking / bare:.2f} x that" if bare else
+           "ai-edge-litert not installed (pip install ai-edge-litert to measure it)"))
     os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
     d = latency(rgb, args.seconds)
     print(f"capture -> subscriber (daemon on fakenect, 30 Hz colour + depth, {len(d)} frames): "

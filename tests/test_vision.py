@@ -202,3 +202,23 @@ def test_auto_says_why_each_kind_of_sensor_was_skipped():
     assert len(line) == 1
     for kind in ("NiTE2:", "libfreenect", "webcam"):
         assert kind in line[0]
+
+
+def test_a_video_file_is_tracked_frame_after_frame_and_ends(coco, tmp_path):
+    """An MJPEG .avi made here from one photograph: every frame tracked in sequence, one id, then the end."""
+    import cv2
+
+    bgr = cv2.resize(cv2.imread(str(coco / "COCO_val2014_000000000564.jpg")), (480, 592))
+    clip = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (bgr.shape[1], bgr.shape[0]))
+    for _ in range(6):
+        writer.write(bgr)
+    writer.release()
+    source = VideoSource(clip, fps=200.0)
+    assert source.ends and source.layout == "kinect_v2" and source.fps == 200.0
+    frames = list(source.frames())
+    assert len(frames) == 6
+    np.testing.assert_allclose([f.t for f in frames], np.arange(6) / 200.0)
+    assert all(len(f.bodies) == 1 for f in frames) and len({f.bodies[0].id for f in frames}) == 1
+    for f in frames:
+        check_body(f.bodies[0].positions, f.bodies[0].state, "camera")

@@ -17,11 +17,19 @@ again after a frame without anyone gets a new id.
 """
 from __future__ import annotations
 
+import os
+import sys
+import warnings
+from contextlib import contextmanager
+
 import numpy as np
 
 from physkel.dynamics.frames import INFERRED, NOT_TRACKED, TRACKED, Body
 from physkel.drivers.vision import require_mediapipe
 from physkel.drivers.vision.skeleton import MP_TO_KINECT, N_LANDMARKS, WINDOW, lift_depth, lift_prior, to_kinect
+
+# protobuf 4 warns on every MediaPipe result about an API MediaPipe 0.10.14 still uses: not ours to act on.
+warnings.filterwarnings("ignore", message=r"SymbolDatabase\.GetPrototype\(\) is deprecated", category=UserWarning)
 
 TRACKED_VISIBILITY = 0.5
 INFERRED_VISIBILITY = 0.1
@@ -35,6 +43,22 @@ def intrinsics_for(width: int, height: int, hfov_deg: float = DEFAULT_HFOV) -> n
     return np.array([f, f, (width - 1) / 2, (height - 1) / 2])
 
 
+@contextmanager
+def _native_stderr_silenced():
+    """MediaPipe's C++ start-up chatter (the TFLite delegate, absl warnings) goes straight to fd 2, where the
+    daemon writes its JSON-lines log: hold fd 2 on /dev/null while the graph starts."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
 class PoseTracker:
     """`track(rgb, intrinsics, depth=None) -> tuple[Body, ...]` (zero or one kinect_v2 body) for each
     image in turn. `static=True` treats every image as unrelated (photographs); else consecutive images
@@ -42,9 +66,11 @@ class PoseTracker:
 
     def __init__(self, static: bool = False, height: float = DEFAULT_HEIGHT):
         mp = require_mediapipe()
-        self._pose = mp.solutions.pose.Pose(static_image_mode=static, model_complexity=1, smooth_landmarks=True,
-                                            enable_segmentation=False, min_detection_confidence=0.5,
-                                            min_tracking_confidence=0.5)
+        with _native_stderr_silenced():
+            self._pose = mp.solutions.pose.Pose(static_image_mode=static, model_complexity=1,
+                                                smooth_landmarks=True, enable_segmentation=False,
+                                                min_detection_confidence=0.5, min_tracking_confidence=0.5)
+            self._pose.process(np.zeros((64, 64, 3), np.uint8))      # the models load on the first image
         self.height = float(height)
         self._px = np.zeros((N_LANDMARKS, 2))
         self._world = np.zeros((N_LANDMARKS, 3))
