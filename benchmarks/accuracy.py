@@ -6,6 +6,7 @@ corrupted the way a Kinect fails, as one table.
     python benchmarks/accuracy.py --sweep [--split tune|heldout|all] [--quick] [--cases N] [--jobs N]
                                   [--family NAME ...] [--case FAMILY#INDEX ...] [--methods online offline] [--seed S]
                                   [--setting name=value ...] [--offline-setting name=value ...] [--json PATH]
+                                  [--compare EARLIER.json]
 
 Without --sweep: the fixed corruption mix below on fixed clips (what the defaults were first tuned on).
 With --sweep: corruption drawn per case from wide families, a tune and a held-out half of clips and
@@ -353,6 +354,7 @@ def main() -> None:
     sw.add_argument("--jobs", type=int, default=1, help="worker processes")
     sw.add_argument("--offline-setting", type=parse_setting, action="append", default=[],
                     help="name=value: override an offline Settings field (repeatable)")
+    sw.add_argument("--compare", type=Path, help="an earlier --sweep --json: print this run's changes against it")
     sw.add_argument("--no-cli-check", dest="cli_check", action="store_false",
                     help="skip checking the in-process runs against `physkel correct` on one case")
     args = ap.parse_args()

@@ -25,6 +25,7 @@ dynamics.offline.correct_recording); `check_cli` proves it on one case against t
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import subprocess
 import sys
@@ -539,6 +540,32 @@ def report(agg: dict, methods: tuple[str, ...]) -> list[str]:
     return lines
 
 
+def compare(agg: dict, before: dict, methods: tuple[str, ...]) -> list[str]:
+    """Lines of this run's numbers minus those of an earlier run's JSON (`before`, its "halves"): per half
+    and method the median over families, then each family's median; '+' is worse for every metric but
+    recall. Families or metrics missing from either run are left out."""
+    lines = ["", "=== change against --compare (this run minus that one; medians)"]
+    for half, h in agg.items():
+        if half not in before:
+            continue
+        for method in (m for m in ("online", "offline") if m in methods):
+            rows = [("median of families", h["median_over_families"].get(method, {}),
+                     before[half]["median_over_families"].get(method, {}))]
+            rows += [(name, {k: v["median"] for k, v in f[method].items()},
+                      {k: v["median"] for k, v in before[half]["families"][name][method].items()})
+                     for name, f in h["families"].items()
+                     if name in before[half]["families"] and method in before[half]["families"][name]]
+            lines.append(f"{half + ', ' + method:<20} " + "  ".join(f"{SHORT[k]:>9}" for k in METRICS))
+            for name, now, then in rows:
+                cells = []
+                for k in METRICS:
+                    a, b = now.get(k), then.get(k)
+                    ok = a is not None and b is not None and np.isfinite(a) and np.isfinite(b)
+                    cells.append(f"{a - b:+9.2f}" if ok else f"{'-':>9}")
+                lines.append(f"{name[:20]:<20} " + "  ".join(cells))
+    return lines
+
+
 def parse_case(text: str) -> tuple[str, int]:
     """'FAMILY#INDEX' (as the report names a case) -> (family, index)."""
     name, _, index = text.partition("#")
@@ -580,6 +607,9 @@ def sweep(args) -> dict:
               + ", ".join(f"{m} {v:.3g} mm" for m, v in cli.items()))
     for line in report(agg, methods):
         print(line)
+    if args.compare:
+        for line in compare(agg, json.loads(args.compare.read_text())["halves"], methods):
+            print(line)
     if args.case:
         for r in results:
             print(f"case {r.label}: events {r.events}; " + "; ".join(
