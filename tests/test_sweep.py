@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from benchmarks.corrupt import OCCLUSION, SPIKE, Mix, corrupt
-from benchmarks.sweep import (CLIPS_HELDOUT, CLIPS_TUNE, FAMILIES, Truths, check_cli, evaluate_case, half_of,
-                              make_sweep_case, runners)
+from benchmarks.sweep import (CLIPS_HELDOUT, CLIPS_TUNE, FAMILIES, Truths, aggregate, check_cli, compare,
+                              evaluate_case, half_of, make_sweep_case, report, runners)
 from physkel.dynamics.frames import INFERRED, TRACKED
 from physkel.dynamics.layouts import KINECT_V2
 from tests.test_filters import synthetic_walk
@@ -90,3 +90,11 @@ def test_cases_are_reproducible_and_the_cli_computes_the_same(shared_data):
     assert np.isfinite(result.metrics["online"]["all"]) and np.isfinite(result.metrics["offline"]["all"])
     assert result.metrics["oracle"]["clean_mm"] == pytest.approx(0.0, abs=1e-9)
     assert check_cli(a, run) == {"online": 0.0, "offline": 0.0}
+    methods = ("online", "offline")
+    agg = aggregate([result], methods)
+    fam = agg[a.half]["families"]["mixed-entering"]
+    assert fam["cases"] == 1 and fam["online"]["all"]["median"] == result.metrics["online"]["all"]
+    assert agg[a.half]["median_over_families"]["online"]["all"] == result.metrics["online"]["all"]
+    assert any("worst mixed-entering" in line for line in report(agg, methods))
+    changes = [line for line in compare(agg, agg, methods)[2:] if not line.startswith(a.half + ",")]
+    assert changes and all(set(line[21:].split()) <= {"+0.00", "-0.00", "-"} for line in changes)
