@@ -455,8 +455,11 @@ def check_cli(case: SweepCase, run: Runners) -> dict[str, float]:
         for mode, fn, settings in (("online", run_online, run.online), ("offline", run_offline, run.offline)):
             dst = Path(tmp) / f"{mode}.physkel"
             env = {**os.environ, "PYTHONWARNINGS": "ignore"}
-            subprocess.run([sys.executable, "-m", "physkel", "correct", str(src), "-o", str(dst), "--mode", mode],
-                           check=True, capture_output=True, env=env)
+            done = subprocess.run([sys.executable, "-m", "physkel", "correct", str(src), "-o", str(dst), "--mode",
+                                   mode], capture_output=True, text=True, env=env)
+            if done.returncode:
+                last = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
+                raise SystemExit(f"CLI check: `physkel correct --mode {mode}` failed: {last}")
             _, cli = read_physkel_recording(dst)
             mine = fn(again, settings)
             a, _ = corrected(cli, KINECT_V2.n_joints)
