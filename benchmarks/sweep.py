@@ -105,7 +105,7 @@ LOG_DRAWN = {"spike_rate", "occlusion_rate", "swap_rate"}
 
 
 def half_of(family: Family) -> str:
-    """"tune" or "heldout": the pair's first member goes to the tune half when crc32(pair) is even."""
+    """Which half (tune or heldout) `family` is in: its pair's first member is tuned on when crc32(pair) is even."""
     members = [f.name for f in FAMILIES if f.pair == family.pair]
     first_tunes = zlib.crc32(family.pair.encode()) % 2 == 0
     return "tune" if (members.index(family.name) == 0) == first_tunes else "heldout"
