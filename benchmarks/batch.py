@@ -11,7 +11,9 @@ throughput of N workers.
 from __future__ import annotations
 
 import argparse
+import os
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -37,12 +39,16 @@ def recordings() -> list[Path]:
     return found
 
 
-def run(folder: Path, out: Path, jobs: int, mode: str) -> tuple[float, str, int]:
+def run(folder: Path, out: Path, jobs: int, mode: str) -> tuple[float, float, str, int]:
+    """Wall seconds, CPU seconds of the command and its workers, its last line, its exit status."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "physkel", "correct", str(folder), "-o", str(out), "--jobs",
                            str(jobs), "--mode", mode], cwd=REPO, capture_output=True, text=True)
     took = time.perf_counter() - t0
-    return took, proc.stderr.strip().splitlines()[-1], proc.returncode
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return took, cpu, proc.stderr.strip().splitlines()[-1], proc.returncode
 
 
 def main() -> None:
@@ -65,9 +71,11 @@ def main() -> None:
         print(f"{len(files)} shared recordings x {args.copies} + 1 bad file, mode {args.mode}")
         results = {}
         for jobs in (1, args.jobs):
-            took, summary, code = run(folder, Path(tmp) / f"out{jobs}", jobs, args.mode)
+            load = os.getloadavg()[0]
+            took, cpu, summary, code = run(folder, Path(tmp) / f"out{jobs}", jobs, args.mode)
             results[jobs] = took
-            print(f"--jobs {jobs}: {took:6.1f} s wall (exit {code}); {summary}")
+            print(f"--jobs {jobs}: {took:6.1f} s wall, {cpu:6.1f} s CPU ({cpu / took:.2f} cores busy; load "
+                  f"average {load:.1f} on {os.cpu_count()} cores before), exit {code}; {summary}")
             if not re.search(r"1 skipped", summary) or code != 1:
                 print("  (expected exactly the bad file skipped and exit status 1)")
         print(f"speed-up of --jobs {args.jobs} over --jobs 1: {results[1] / results[args.jobs]:.2f}x")
