@@ -8,7 +8,7 @@ const STATE_COLOURS = ["#3fbf5f", "#e0c040", "#ff3b3b", "#5a8cff"];   // valid, 
 const RAW_COLOUR = "#8a8a8a";
 const BACKGROUND = "#101418";
 const JOINTS = { kinect_v2: 25, kinect_v1: 20, nite2: 15 };
-const RAW_OFFSET = 1.0;        // m along the sensor's x: the raw skeleton stands beside the corrected one
+const RAW_GAP = 0.7;           // m along the sensor's x between the corrected bodies and their raw twins
 const HISTORY = 150;           // frames of torque kept per joint for the strips (5 s at 30 Hz)
 
 const scene = document.getElementById("scene");
@@ -16,7 +16,7 @@ const strips = document.getElementById("torques");
 const statusLine = document.getElementById("status");
 const picker = document.getElementById("sensor");
 
-const camera = { yaw: 0.5, pitch: 0.3, dist: 4.5, target: null };
+const camera = { yaw: 0.5, pitch: 0.3, dist: 4.5, target: null, rawOffset: null };
 const sensors = new Map();     // name -> { info, status, frame, latency: [], arrivals: [], history: Map }
 let shown = null;
 let socketState = "connecting";
@@ -34,7 +34,9 @@ function sensorEntry(name) {
   }
   return sensors.get(name);
 }
-picker.addEventListener("change", () => { shown = picker.value; camera.target = null; draw(); });
+picker.addEventListener("change", () => {
+  shown = picker.value; camera.target = camera.rawOffset = null; draw();
+});
 
 function floats(bytes) {       // a little-endian float32 blob; copied, since msgpack need not align it
   return new Float32Array(bytes.slice().buffer);
@@ -118,13 +120,25 @@ function projector(w, h) {
   };
 }
 
-function centre(frame) {
+// The raw skeletons stand together beside the corrected ones, as a group: shifted by the width of all
+// the bodies plus a gap, so that with several people no raw skeleton lands on a corrected one.
+function rawOffset(frame) {
+  let low = Infinity, high = -Infinity;
+  for (const b of frame.bodies) for (let k = 0; k < b.joints.length; k += 3) {
+    low = Math.min(low, b.joints[k]); high = Math.max(high, b.joints[k]);
+  }
+  return Number.isFinite(low) ? high - low + RAW_GAP : RAW_GAP;
+}
+
+function centre(frame, offset) {
   let n = 0, x = 0, y = 0, z = 0;
   for (const b of frame.bodies) for (let k = 0; k < b.joints.length; k += 3) {
     x += b.joints[k]; y += b.joints[k + 1]; z += b.joints[k + 2]; n += 1;
   }
-  return n ? [x / n + RAW_OFFSET / 2, y / n, z / n] : null;
+  return n ? [x / n + offset / 2, y / n, z / n] : null;
 }
+
+const smooth = (old, now) => (old === null ? now : 0.9 * old + 0.1 * now);   // no jumps from one frame's outlier
 
 function drawSkeleton(ctx, project, positions, parents, colourOf, radiusOf, offset, placed) {
   const n = positions.length / 3;
@@ -177,14 +191,15 @@ function drawScene() {
     window.physkelView.joints = []; window.physkelView.raw = [];
     return;
   }
-  const c = centre(frame);
-  camera.target = camera.target ? camera.target.map((v, i) => 0.9 * v + 0.1 * c[i]) : c;
+  camera.rawOffset = smooth(camera.rawOffset, rawOffset(frame));
+  const c = centre(frame, camera.rawOffset);
+  camera.target = camera.target ? camera.target.map((v, i) => smooth(v, c[i])) : c;
   const project = projector(w, h);
   drawFloor(ctx, project, frame);
   const parents = s.info && s.info.layout === frame.layout ? s.info.parents : null;
   const joints = [], raw = [];
   for (const b of frame.bodies) {
-    drawSkeleton(ctx, project, b.raw, parents, () => RAW_COLOUR, () => 4, RAW_OFFSET, raw);
+    drawSkeleton(ctx, project, b.raw, parents, () => RAW_COLOUR, () => 4, camera.rawOffset, raw);
     const at = drawSkeleton(ctx, project, b.joints, parents, k => STATE_COLOURS[b.state[k]] || "#fff",
                             k => (b.state[k] === 2 ? 7 : 5), 0, joints);
     ctx.strokeStyle = "#ffffff"; ctx.lineWidth = 2;     // repaired joints: ringed, to be seen at once
@@ -260,7 +275,8 @@ function drawStatus() {
   const s = shown && sensors.get(shown);
   if (!s) { statusLine.textContent = `${socketState}; waiting for a sensor...`; return; }
   const st = s.status || {};
-  const here = s.arrivals.length > 2 ? (s.arrivals.length - 1) / (s.arrivals.at(-1) - s.arrivals[0]) : 0;
+  const span = s.arrivals.length > 2 ? s.arrivals.at(-1) - s.arrivals[0] : 0;
+  const here = span > 0 ? (s.arrivals.length - 1) / span : 0;
   const latency = median(s.latency);
   const bodies = s.frame ? s.frame.bodies.length : 0;
   const repaired = s.frame ? s.frame.bodies.reduce((n, b) => n + b.state.filter(x => x === 2).length, 0) : 0;
