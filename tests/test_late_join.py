@@ -28,7 +28,7 @@ def test_a_subscriber_joining_mid_stream_gets_a_frame_within_100_ms():
                  "--sensor-id", "late") as proc:
         s = session(connect=[endpoint(port)])
         try:
-            assert wait_alive(s, "late")
+            assert wait_alive(s, "late", timeout=120)   # a first run compiles the kernels
             first = wait_latest(s, "late")          # the stream is on: a frame has been published
             assert first is not None and str(first.key_expr) == "physkel/late/latest"
             frame = decode_frame(bytes(first.payload))

@@ -37,7 +37,7 @@ def test_marker_array_and_tf_decode_with_rosbags():
                         "--sensor-id", "rosy", "--frame-id", "kinect_link") as bridge:
             s = session(connect=[endpoint(zport)])
             try:
-                assert wait_alive(s, "rosy")
+                assert wait_alive(s, "rosy", timeout=120)   # a first run compiles the kernels
                 subs.append(s.declare_subscriber("physkel/rosy/frames", frames))
                 assert markers.wait(40, timeout=30) and tf.wait(40, timeout=30), bridge.poll()
             finally:
@@ -80,5 +80,7 @@ def test_marker_array_and_tf_decode_with_rosbags():
             r, v = t.transform.rotation, t.transform.translation
             assert all(math.isfinite(c) for c in (v.x, v.y, v.z))
             assert abs(math.sqrt(r.x ** 2 + r.y ** 2 + r.z ** 2 + r.w ** 2) - 1.0) < 1e-5
+        # the daemon sends `orient`: the frames turn with the bones, they are not all the identity
+        assert sum(abs(t.transform.rotation.w) < 0.999 for t in msg.transforms) >= 10
         tf_stamps.append(msg.transforms[0].header.stamp.sec * 10**9 + msg.transforms[0].header.stamp.nanosec)
     assert all(b > a for a, b in zip(tf_stamps, tf_stamps[1:]))

@@ -107,7 +107,7 @@ def test_the_page_draws_live_skeletons_from_the_daemon_with_nothing_from_off_the
             physkel("view", "--connect", endpoint(zport), "--http", origin) as viewer:
         s = session(connect=[endpoint(zport)])
         try:
-            assert wait_alive(s, "viewtest")
+            assert wait_alive(s, "viewtest", timeout=120)   # a first run compiles the kernels
         finally:
             s.close()
         browser, devtools_url = start_chromium(tmp_path / "profile")
