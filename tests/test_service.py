@@ -25,10 +25,10 @@ def test_every_frame_once_in_order_status_info_and_sigterm():
     with physkel(*serve_args(port, "t1")) as proc:
         s = session(connect=[endpoint(port)])
         try:
-            assert wait_alive(s, "t1")
-            frames, status = Collector(), Collector()
+            frames, status = Collector(), Collector()   # subscribed before the replay's delay starts running
             subs = [s.declare_subscriber("physkel/t1/frames", frames),
                     s.declare_subscriber("physkel/t1/status", status)]
+            assert wait_alive(s, "t1")
             assert frames.wait(N_FRAMES, timeout=30), len(frames.messages)
             time.sleep(0.5)
             assert [m["seq"] for m in frames.messages] == list(range(N_FRAMES))
