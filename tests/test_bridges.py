@@ -31,7 +31,8 @@ VMC_BONES = {
     "Spine": ("Hips", UP, ("SpineBase", "SpineMid")), "Chest": ("Spine", UP, ("SpineMid", "SpineShoulder")),
     "Neck": ("Chest", UP, ("SpineShoulder", "Neck")), "Head": ("Neck", UP, ("Neck", "Head")),
     **{f"{s}Shoulder": ("Chest", d, ("SpineShoulder", f"Shoulder{s}")) for s, d in (("Left", LEFT), ("Right", RIGHT))},
-    **{f"{s}UpperArm": (f"{s}Shoulder", d, (f"Shoulder{s}", f"Elbow{s}")) for s, d in (("Left", LEFT), ("Right", RIGHT))},
+    **{f"{s}UpperArm": (f"{s}Shoulder", d, (f"Shoulder{s}", f"Elbow{s}"))
+       for s, d in (("Left", LEFT), ("Right", RIGHT))},
     **{f"{s}LowerArm": (f"{s}UpperArm", d, (f"Elbow{s}", f"Wrist{s}")) for s, d in (("Left", LEFT), ("Right", RIGHT))},
     **{f"{s}Hand": (f"{s}LowerArm", d, (f"Wrist{s}", f"Hand{s}")) for s, d in (("Left", LEFT), ("Right", RIGHT))},
     **{f"{s}UpperLeg": ("Hips", DOWN, (f"Hip{s}", f"Knee{s}")) for s in ("Left", "Right")},

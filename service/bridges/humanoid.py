@@ -92,6 +92,8 @@ class Skeleton:
 
 
 def skeleton(layout: str) -> Skeleton:
+    """The humanoid bones `layout` has (a missing bone's children hang from its nearest present ancestor),
+    with their T-pose orientation frames."""
     lay = get_layout(layout)
     model = template(layout)
     kept = [(n, p, m[layout]) for n, p, m in BONES if layout in m]

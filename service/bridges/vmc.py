@@ -25,7 +25,8 @@ DEFAULT_TO = "127.0.0.1:39539"
 
 
 def options(p) -> None:
-    p.add_argument("--to", default=DEFAULT_TO, metavar="HOST:PORT", help="the Marionette's OSC address (default %(default)s)")
+    p.add_argument("--to", default=DEFAULT_TO, metavar="HOST:PORT",
+                   help="the Marionette's OSC address (default %(default)s)")
     p.add_argument("--mirror", action="store_true", help="move the avatar as a mirror image (left and right "
                                                          "exchanged)")
 

@@ -25,7 +25,8 @@ RATE = 60.0       # Hz, the most VRChat is sent
 
 
 def tracker_options(p, default_to: str) -> None:
-    p.add_argument("--to", default=default_to, metavar="HOST:PORT", help="where the OSC input listens (default %(default)s)")
+    p.add_argument("--to", default=default_to, metavar="HOST:PORT",
+                   help="where the OSC input listens (default %(default)s)")
     p.add_argument("--floor", default="auto", metavar="auto|METRES",
                    help="the sensor's height above the floor (default auto: from the lowest ankle of the first frames)")
     p.add_argument("--scale", default="1.0", metavar="FACTOR",
