@@ -91,9 +91,9 @@ def daemon_latency(source: Path, seconds: float) -> tuple[list[float], int]:
 
 
 def bridge_latency(seconds: float) -> tuple[list[float], list[float]]:
-    """(subscriber, bridge) latencies in ms, one daemon: its frames to a bare Zenoh subscriber here, and
-    through a `physkel bridge vmc` process to a UDP socket here (matched by the bundle's /VMC/Ext/T, the
-    frame's time)."""
+    """(subscriber, bridge) latencies in ms of the same frames of one daemon: to a bare Zenoh subscriber
+    here, and through a `physkel bridge vmc` process to a UDP socket here (matched by the bundle's
+    /VMC/Ext/T, the frame's time)."""
     from pythonosc.osc_packet import OscPacket
 
     port = free_port()
@@ -107,34 +107,37 @@ def bridge_latency(seconds: float) -> tuple[list[float], list[float]]:
                                "--sensor-id", "bench", "--to", f"127.0.0.1:{udp.getsockname()[1]}"],
                               cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     walls: dict[float, float] = {}
-    sub_lat: list[float] = []
+    sub_lat: dict[float, float] = {}
     arrivals: list[tuple[float, bytes]] = []
     try:
         with session(connect=[endpoint(port)]) as s:
             def on(sample):
                 now = time.time()
                 m = msgpack.unpackb(bytes(sample.payload), raw=False)
-                walls[float(np.float32(m["t"]))] = m["wall"]
-                sub_lat.append((now - m["wall"]) * 1e3)
+                t = float(np.float32(m["t"]))
+                walls[t], sub_lat[t] = m["wall"], (now - m["wall"]) * 1e3
             s.declare_subscriber("physkel/bench/frames", on)
-            end = time.monotonic() + seconds + 3
+            end = time.monotonic() + 120                 # the bridge's first datagram, then `seconds` of them
             while time.monotonic() < end:
                 try:
                     data = udp.recv(65536)
                 except socket.timeout:
                     continue
+                if not arrivals:
+                    end = time.monotonic() + seconds + 1
                 arrivals.append((time.time(), data))
     finally:
         for proc in (bridge, daemon):
             proc.terminate()
             proc.wait(10)
         udp.close()
-    lat = []
+    sub, lat = [], []       # the same frames, both ways
     for now, data in arrivals:
         t = next((m.message.params[0] for m in OscPacket(data).messages if m.message.address == "/VMC/Ext/T"), None)
         if t in walls:
+            sub.append(sub_lat[t])
             lat.append((now - walls[t]) * 1e3)
-    return sub_lat[30:], lat[30:]
+    return sub[30:], lat[30:]
 
 
 def bare_latency(size: int, seconds: float) -> list[float]:
@@ -200,10 +203,10 @@ def main() -> None:
                   f"{p50 * 1e3:.0f} us, p99 {p99 * 1e3:.0f} us; bare zenoh p50 {b50 * 1e3:.0f} us, p99 "
                   f"{b99 * 1e3:.0f} us; physkel adds {(p50 - b50) * 1e3:.0f} us at p50 (target <= 150)")
     sub, osc = bridge_latency(args.seconds)
-    (s50, s99), (o50, o99) = (np.percentile(sub, (50, 99)), np.percentile(osc, (50, 99)))
+    (s50, s99), (o50, o99), (a50, a99) = (np.percentile(x, (50, 99)) for x in (sub, osc, np.subtract(osc, sub)))
     print(f"bridge vmc, 1 body ({len(osc)} frames): sensor frame to UDP datagram p50 {o50 * 1e3:.0f} us, p99 "
-          f"{o99 * 1e3:.0f} us; bare subscriber of the same daemon p50 {s50 * 1e3:.0f} us, p99 {s99 * 1e3:.0f} us; "
-          f"the bridge adds {(o50 - s50) * 1e3:.0f} us at p50, {(o99 - s99) * 1e3:.0f} us at p99")
+          f"{o99 * 1e3:.0f} us; the same frames to a bare subscriber of the same daemon p50 {s50 * 1e3:.0f} us, "
+          f"p99 {s99 * 1e3:.0f} us; the bridge adds p50 {a50 * 1e3:.0f} us, p99 {a99 * 1e3:.0f} us per frame")
     hot, paced = paced_step_cost()
     print(f"pipeline step + encode of one 1-body frame in-process: {hot:.0f} us back to back, {paced:.0f} us "
           f"paced at 30 Hz (idle between frames leaves caches cold)")
