@@ -63,9 +63,9 @@ def test_record_while_serving_then_replay_the_recording(tmp_path):
             physkel("record", "-o", out, "--key", "physkel/t2/frames", "--connect", endpoint(port)) as rec:
         s = session(connect=[endpoint(port)])
         try:
-            assert wait_alive(s, "t2")
             live = Collector()
             sub = s.declare_subscriber("physkel/t2/frames", live)
+            assert wait_alive(s, "t2")
             assert live.wait(N_FRAMES, timeout=30)
             time.sleep(0.5)
             sub.undeclare()
@@ -81,9 +81,9 @@ def test_record_while_serving_then_replay_the_recording(tmp_path):
     with physkel(*serve_args(port2, "t2", speed=4.0, source=out)) as proc:
         s = session(connect=[endpoint(port2)])
         try:
-            assert wait_alive(s, "t2")
             again = Collector()
             s.declare_subscriber("physkel/t2/frames", again)
+            assert wait_alive(s, "t2")
             assert again.wait(N_FRAMES, timeout=30)
         finally:
             s.close()
