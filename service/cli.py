@@ -35,8 +35,8 @@ OVERRIDES = {"height": ("body", "height"), "mass": ("body", "mass"), "alpha": ("
 
 
 def _config(args: argparse.Namespace, service: bool = False) -> dict:
-    """Configuration: file, then (for long-running commands, which also set up logging) the PHYSKEL_*
-    environment, then the command's options."""
+    """Configuration: file, then the PHYSKEL_* environment, then the command's options (every command);
+    long-running commands also set up logging."""
     from physkel.service.config import load
 
     overrides: dict = {}
@@ -44,7 +44,7 @@ def _config(args: argparse.Namespace, service: bool = False) -> dict:
         value = getattr(args, option, None)
         if value is not None and value != []:
             overrides.setdefault(section, {})[key] = value
-    config = load(args.config, overrides, environ=os.environ if service else None)
+    config = load(args.config, overrides, environ=os.environ)
     if service:
         from physkel.service.logs import setup
 
@@ -95,9 +95,9 @@ SAMPLE = Path(__file__).resolve().parent / "samples" / "Ges01_wavehand.csv"
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from physkel.service.daemon import Daemon
+    from physkel.service.daemon import serve
 
-    return Daemon(_config(args, service=True)).run()
+    return serve(_config(args, service=True))
 
 
 def _demo(args: argparse.Namespace) -> int:

@@ -1,8 +1,16 @@
 """Configuration in one place: the defaults (mirrored, key for key, by config/default.toml), loading of
-TOML files on top of them, and validation that names the bad key in one line."""
+TOML files on top of them, and validation that names the bad key in one line.
+
+Every key has the range of values the code can run with (a blend of 0 s would divide by zero in every
+step, a window shorter than the detector's 15 frames would never judge a joint), so a configuration that
+loads is one the service can run. A Zenoh `config_file` is read here too: a missing or invalid file is
+refused at load, and its mode, listen and connect endpoints and multicast scouting are kept unless our own
+keys set them explicitly (a TOML file, PHYSKEL_* or the command line), so a TLS listener declared only in
+the JSON5 file stays."""
 from __future__ import annotations
 
 import copy
+import re
 import tomllib
 from pathlib import Path
 
@@ -70,10 +78,32 @@ def _sensor_id(v):
     return v
 
 
+# Zenoh link protocols; those in _PORTED address HOST:PORT.
+_PROTOCOLS = {"tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock"}
+_PORTED = {"tcp", "udp", "tls", "quic", "ws"}
+
+
+def check_endpoint(e) -> str:
+    """A Zenoh endpoint `proto/address[?metadata][#config]`, checked as far as we can without opening it."""
+    if not isinstance(e, str) or "/" not in e:
+        raise ValueError(f'expected a Zenoh endpoint like "tcp/127.0.0.1:7447", got {e!r}')
+    proto, address = e.split("/", 1)
+    address = address.split("?", 1)[0].split("#", 1)[0]
+    if proto not in _PROTOCOLS:
+        raise ValueError(f"endpoint {e!r}: unknown protocol {proto!r}; expected one of {sorted(_PROTOCOLS)}")
+    if proto in _PORTED:
+        host, colon, port = address.rpartition(":")
+        if not colon or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise ValueError(f"endpoint {e!r}: expected {proto}/HOST:PORT with a port in 0-65535")
+    elif not address:
+        raise ValueError(f"endpoint {e!r}: expected {proto}/ADDRESS")
+    return e
+
+
 def _endpoints(v):
-    if not isinstance(v, list) or not all(isinstance(e, str) and "/" in e for e in v):
+    if not isinstance(v, list):
         raise ValueError(f'expected a list of Zenoh endpoints like ["tcp/127.0.0.1:7447"], got {v!r}')
-    return list(v)
+    return [check_endpoint(e) for e in v]
 
 
 def _bool(v):
@@ -101,8 +131,8 @@ CHECKS = {
     "body": {"height": _auto_or_number(0.5, 2.6), "mass": _auto_or_number(5.0, 400.0),
              "sex": _choice("male", "female"), "inertia": _choice("de_leva", "cylinder")},
     "gravity": {"vector": _gravity},
-    "detector": {"alpha": _number(0.5, 20.0), "online_alpha": _number(0.5, 20.0), "window": _number(0.2, 60.0)},
-    "repair": {"horizon": _number(0.0, 10.0), "damping": _number(0.005, 10.0), "blend": _number(0.0, 5.0),
+    "detector": {"alpha": _number(0.5, 20.0), "online_alpha": _number(0.5, 20.0), "window": _number(1.0, 60.0)},
+    "repair": {"horizon": _number(0.0, 10.0), "damping": _number(0.005, 10.0), "blend": _number(0.001, 5.0),
                "max_speed": _number(0.1, 100.0)},
     "zenoh": {"mode": _choice("peer", "client"), "listen": _endpoints, "connect": _endpoints,
               "multicast_scouting": _bool, "config_file": _string},
@@ -159,16 +189,82 @@ def load(path: str | Path | None = None, overrides: dict | None = None, environ=
         try:
             with open(path, "rb") as f:
                 data = tomllib.load(f)
+        except IsADirectoryError:
+            raise ConfigError(f"{path}: is a directory, not a TOML file") from None
         except OSError as e:
             raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
         except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: not valid TOML: {e}") from None
-        config = merge(config, data, str(path))
+            raise ConfigError(f"{path}: not valid TOML: {' '.join(str(e).split())}") from None
+        except UnicodeDecodeError as e:
+            raise ConfigError(f"{path}: not valid TOML: not UTF-8 text (byte {e.start})") from None
+        layers = [(data, str(path))]
+    else:
+        layers = []
     if environ is not None:
-        config = merge(config, from_environment(environ), "environment")
+        layers.append((from_environment(environ), "environment"))
     if overrides:
-        config = merge(config, overrides, "command line")
+        layers.append((overrides, "command line"))
+    explicit: set[str] = set()
+    for data, origin in layers:
+        config = merge(config, data, origin)
+        explicit |= set(data.get("zenoh", {}) if isinstance(data.get("zenoh"), dict) else ())
+    if config["zenoh"]["config_file"]:
+        _adopt_zenoh_file(config["zenoh"], explicit)
     return config
+
+
+# [zenoh] key -> (Zenoh config path, our check); taken from a config_file unless set explicitly
+_ZENOH_FILE_KEYS = {"mode": ("mode", CHECKS["zenoh"]["mode"]),
+                    "listen": ("listen/endpoints", _endpoints),
+                    "connect": ("connect/endpoints", _endpoints),
+                    "multicast_scouting": ("scouting/multicast/enabled", _bool)}
+
+
+def _adopt_zenoh_file(zc: dict, explicit: set[str]) -> None:
+    """Check [zenoh] config_file (Zenoh's JSON5) and copy into `zc` what it sets that `explicit` does not."""
+    import json
+
+    import zenoh
+
+    path = zc["config_file"]
+    if Path(path).is_dir():
+        raise ConfigError(f"zenoh.config_file {path}: is a directory, not a Zenoh JSON5 file")
+    try:
+        file, default = zenoh.Config.from_file(path), zenoh.Config()
+    except zenoh.ZError as e:
+        raise ConfigError(f"zenoh.config_file {path}: {zenoh_message(e)}") from None
+    mode = zc["mode"] if "mode" in explicit else json.loads(file.get_json("mode")) or zc["mode"]
+    for key, (where, check) in _ZENOH_FILE_KEYS.items():
+        text = file.get_json(where)
+        if key in explicit or text == default.get_json(where):
+            continue
+        value = json.loads(text)
+        if isinstance(value, dict):          # endpoints per mode: {"peer": [...], "router": [...]}
+            value = value.get(mode)
+        if value is None:
+            continue
+        try:
+            zc[key] = check(value)
+        except ValueError as e:
+            raise ConfigError(f"zenoh.config_file {path}: {where}: {e}") from None
+
+
+def zenoh_message(e: Exception) -> str:
+    """A Zenoh error as one line, without the Rust source location it ends with."""
+    text = re.sub(r" at /\S+?\.rs:\d+\.?", "", " ".join(str(e).split()))
+    return text.rstrip(" .!") or type(e).__name__
+
+
+def public_config(config: dict) -> dict:
+    """`config` as other machines may see it (info, status): file paths reduced to their names."""
+    out = copy.deepcopy(config)
+    source = out["sensor"]["source"]
+    if source.startswith("replay:"):
+        path, mark, query = source[len("replay:"):].partition("?")
+        out["sensor"]["source"] = f"replay:{Path(path).name}{mark}{query}"
+    if out["zenoh"]["config_file"]:
+        out["zenoh"]["config_file"] = Path(out["zenoh"]["config_file"]).name
+    return out
 
 
 def settings(config: dict):

@@ -1,8 +1,11 @@
 """`physkel serve`: the sensor thread reads each frame from its source, corrects it and publishes it as
 a protocol-v1 message on physkel/<sensor>/frames at once (no hand-over between threads on the way: that
 would add a thread wake-up to every frame's latency); the main thread publishes status at ~1 Hz and
-waits for SIGTERM or SIGINT, the only things that stop the daemon. A liveliness token and an info
-queryable say who is serving what."""
+waits for SIGTERM, SIGINT or SIGHUP, the only things that stop the daemon (SIGHUP stops it too: there is
+no reload; a supervisor restarts it with the new configuration). `serve` takes those signals before
+anything else, so a stop during the first start-up (opening the source, compiling the kernels) is a clean
+exit 0 with the "stopped" log too. A liveliness token and an info queryable say who is serving what; both
+show paths by their names only. A replay that fails ends the stream: only a live sensor is reopened."""
 from __future__ import annotations
 
 import logging
@@ -18,12 +21,38 @@ from physkel.dynamics.frames import REPAIRED, CorrectedFrame
 from physkel.service.replay import Replay
 from physkel.dynamics.online import Pipeline, warm_up
 from physkel.service import transport
-from physkel.service.config import online_settings
+from physkel.service.config import online_settings, public_config
 from physkel.service.protocol import ProtocolError, encode_frame
 
 log = logging.getLogger("physkel.serve")
 JOIN_TIMEOUT = 0.5    # s to wait for the sensor thread at shutdown (a wedged driver must not hold us)
 RETRY = (0.5, 5.0)    # s: first and longest wait before reopening a lost sensor (doubling in between)
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+
+
+class Stopped(BaseException):
+    """A stop signal during start-up (raised from the handler: compiling cannot be waited out)."""
+
+
+def serve(config: dict) -> int:
+    """The daemon from the command line: stop signals taken at once, then start-up, then `run`."""
+    daemon = None
+
+    def on_signal(signum, _frame) -> None:
+        if daemon is None:
+            raise Stopped(signal.Signals(signum).name)
+        daemon.stop_event.set()
+
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, on_signal)
+    log.info("starting", extra={"event": "starting", "sensor": config["sensor"]["id"],
+                                "source": public_config(config)["sensor"]["source"]})
+    try:
+        daemon = Daemon(config)
+    except Stopped as e:
+        log.info("stopped", extra={"event": "stopped", "frames": 0, "signal": str(e), "during": "start-up"})
+        return 0
+    return daemon.run()
 
 
 def open_source(spec: str):
@@ -73,6 +102,7 @@ class Stats:
 class Daemon:
     def __init__(self, config: dict):
         self.config = config
+        self.public = public_config(config)          # what info and status show (no local paths)
         self.sensor = config["sensor"]["id"]
         self.keys = transport.keys(self.sensor)
         self.stop_event = threading.Event()
@@ -114,6 +144,10 @@ class Daemon:
                     return
                 raise RuntimeError("the sensor stopped delivering frames")
             except Exception as e:   # noqa: BLE001 - the daemon survives its sensor
+                if isinstance(self.source, Replay):       # a file does not come back: never replay it again
+                    self.state = "ended"
+                    log.error("replay failed: %s", e, extra={"event": "replay_failed"})
+                    return
                 self.state = "sensor_lost"
                 log.warning("sensor lost: %s", e, extra={"event": "sensor_lost"})
                 _stop(self.source)
@@ -132,7 +166,7 @@ class Daemon:
                                                 if np.isfinite(m.bone_length[k])}} if m is not None else {})})
         info = {"v": 1, "sensor": self.sensor, "layout": lay.name, "joints": list(lay.names),
                 "parents": list(lay.parents), "modelled": list(lay.modelled), "bodies": bodies,
-                "config": self.config, "source": self.config["sensor"]["source"]}
+                "config": self.public, "source": self.public["sensor"]["source"]}
         query.reply(self.keys["info"], msgpack.packb(info, use_bin_type=True))
 
     def _latest(self, query) -> None:
@@ -143,7 +177,7 @@ class Daemon:
     def _status(self, now: float) -> bytes:
         s = self.stats
         return msgpack.packb({
-            "v": 1, "sensor": self.sensor, "state": self.state, "source": self.config["sensor"]["source"],
+            "v": 1, "sensor": self.sensor, "state": self.state, "source": self.public["sensor"]["source"],
             "fps": round(s.fps(time.monotonic()), 2), "frames": s.frames, "refused": s.refused,
             "bodies": s.bodies, "repaired_share": float(np.mean(s.repaired)) if s.repaired else 0.0,
             "pipeline_ms": {"p50": s.pct(s.pipeline_ms, 50), "p99": s.pct(s.pipeline_ms, 99)},
@@ -153,7 +187,7 @@ class Daemon:
     # -- main loop
     def run(self) -> int:
         if threading.current_thread() is threading.main_thread():   # embedded runs stop via stop_event
-            for sig in (signal.SIGTERM, signal.SIGINT):
+            for sig in STOP_SIGNALS:
                 signal.signal(sig, lambda *_: self.stop_event.set())
         session = transport.open_session(self.config["zenoh"])
         try:

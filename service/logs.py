@@ -1,5 +1,7 @@
 """Structured logs on stderr: human-readable text for a person at a terminal, one JSON object per line
-(with any `extra` fields) for everything else (journald, Docker, a file, a test harness)."""
+(with any `extra` fields) for everything else (journald, Docker, a file, a test harness). Python warnings
+(numpy's RuntimeWarnings, say) go through the same handler, so every line stays one JSON object;
+RateLimited keeps a flood of bad input to one line per topic every few seconds."""
 from __future__ import annotations
 
 import json
@@ -52,3 +54,25 @@ def setup(level: str = "info", fmt: str = "auto") -> None:
     root = logging.getLogger()
     root.handlers[:] = [handler]
     root.setLevel(level.upper())
+    logging.captureWarnings(True)
+
+
+class RateLimited:
+    """At most one line per `period` seconds and topic (a flood of bad messages must not flood the log);
+    the next line says how many were suppressed meanwhile."""
+
+    def __init__(self, logger: logging.Logger, period: float = 5.0):
+        self.logger, self.period = logger, period
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def warning(self, topic: str, msg: str, *args, **extra) -> None:
+        now = time.monotonic()
+        if now - self._last.get(topic, -self.period) < self.period:
+            self._suppressed[topic] = self._suppressed.get(topic, 0) + 1
+            return
+        if len(self._last) > 1024:              # topics named by the network must not grow without bound
+            self._last.clear()
+            self._suppressed.clear()
+        self._last[topic] = now
+        self.logger.warning(msg, *args, extra={**extra, "suppressed": self._suppressed.pop(topic, 0)})

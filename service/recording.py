@@ -4,7 +4,9 @@ A recording is exactly what the daemon published, so replaying it is replaying t
 flushes every frame, so a reader sees each frame as soon as it is written and a file cut anywhere (crash,
 full disk, copy of a live file) still reads back every complete frame: an incomplete map at the end is a
 cut and is dropped silently. Anything else that is not a frame map raises RecordingFormatError naming the
-file, the frame index and the byte offset where that frame starts. `to_input_recording` turns a recording
+file, the frame index and the byte offset where that frame starts, and so does a time jump of more than an
+hour between frames (a corrupt `t`). Replaying or re-processing also needs time that never goes back
+(`increasing=True`); a daemon that was restarted mid-recording is the usual cause. `to_input_recording` turns a recording
 back into input frames to run the pipeline on it again.
 """
 from __future__ import annotations
@@ -16,8 +18,10 @@ from typing import Any, Iterator, Sequence
 import msgpack
 import numpy as np
 
+from physkel.drivers.files.assemble import MAX_GAP
 from physkel.dynamics.frames import INFERRED, NOT_TRACKED, TRACKED, Body, CorrectedFrame, Frame, Recording
-from physkel.service.protocol import RECORDING_KIND, ProtocolError, describe, encode_frame, encode_header, parse_frame, parse_header
+from physkel.service.protocol import (RECORDING_KIND, ProtocolError, decode_frame, describe, encode_frame,
+                                      encode_header, parse_frame, parse_header)
 
 # First bytes of a msgpack map: fixmap, map16, map32. A cut frame starts with one of them; garbage need not.
 _MAP_STARTS = {*range(0x80, 0x90), 0xDE, 0xDF}
@@ -30,6 +34,11 @@ class RecordingFormatError(ValueError):
     """A physkel recording that is not one, or has bytes mid-file that are not a frame map (one line)."""
 
 
+class RecordingWriteError(OSError):
+    """A recording that could not be written on (disk full, file too large, I/O error); the one-line message
+    names the file and how many frames it keeps (every frame before the failure)."""
+
+
 class RecordingWriter:
     """Write a recording: the header now, then one flushed frame map per `write`.
 
@@ -37,35 +46,50 @@ class RecordingWriter:
     tracking state (the input Body.state), stored as the optional `track` key so `to_input_recording`
     gives back the exact input. Frames must be in the recording's layout and from its sensor. Flushing
     hands each frame to the OS (no fsync): other processes see it at once, a power cut may lose a tail.
+    A write the OS refuses raises RecordingWriteError; `frames` counts the frames the file keeps.
     """
 
     def __init__(self, path: str | Path, layout: str, sensor: str, source: str, config: dict[str, Any]):
         self.path, self.layout, self.sensor = Path(path), layout, sensor
+        self.frames, self._failed = 0, False
         header = encode_header(layout, sensor, source, config)
         self._file = open(self.path, "wb")
-        self._file.write(header)
-        self._file.flush()
+        self._append(header, "the header")
+        self.frames = 0
+
+    def _append(self, data: bytes, what: str) -> None:
+        try:
+            self._file.write(data)
+            self._file.flush()
+        except OSError as e:
+            self._failed = True
+            raise RecordingWriteError(f"{self.path}: cannot write {what}: {e.strerror or e}; the file keeps "
+                                      f"{self.frames} frames") from None
+        self.frames += 1
 
     def write(self, frame: CorrectedFrame, tracks: Sequence[np.ndarray | None] | None = None,
               validated: bool = False) -> None:
         if (frame.layout, frame.sensor) != (self.layout, self.sensor):
             raise ValueError(f"{self.path}: frame seq {frame.seq} is {frame.layout!r} from {frame.sensor!r}, "
                              f"the recording is {self.layout!r} from {self.sensor!r}")
-        self._file.write(encode_frame(frame, tracks, validated))
-        self._file.flush()
+        self._append(encode_frame(frame, tracks, validated), f"frame {self.frames} (seq {frame.seq})")
 
-    def write_message(self, payload: bytes) -> CorrectedFrame:
-        """Append a protocol-v1 message as received (checked, then stored byte for byte); returns it."""
-        frame, _ = parse_frame(msgpack.unpackb(payload, raw=False))
+    def write_message(self, payload: bytes, frame: CorrectedFrame | None = None) -> CorrectedFrame:
+        """Append a protocol-v1 message as received (checked, then stored byte for byte); returns it.
+        `frame` is the message already decoded by the caller (protocol.decode_frame), to decode it once."""
+        frame = decode_frame(payload) if frame is None else frame
         if (frame.layout, frame.sensor) != (self.layout, self.sensor):
             raise ValueError(f"{self.path}: message seq {frame.seq} is {frame.layout!r} from {frame.sensor!r}, "
                              f"the recording is {self.layout!r} from {self.sensor!r}")
-        self._file.write(payload)
-        self._file.flush()
+        self._append(payload, f"frame {self.frames} (seq {frame.seq})")
         return frame
 
     def close(self) -> None:
-        self._file.close()
+        try:
+            self._file.close()
+        except OSError:
+            if not self._failed:      # a failure already reported keeps failing at close: said once
+                raise
 
     def __enter__(self) -> RecordingWriter:
         return self
@@ -88,9 +112,9 @@ def is_physkel_recording(path: str | Path) -> bool:
     return isinstance(header, dict) and header.get("kind") == RECORDING_KIND
 
 
-def read_physkel_recording(path: str | Path) -> tuple[dict, list[CorrectedFrame]]:
-    """The header and every complete frame of the recording at `path`."""
-    records = _records(path)
+def read_physkel_recording(path: str | Path, increasing: bool = False) -> tuple[dict, list[CorrectedFrame]]:
+    """The header and every complete frame of the recording at `path` (`increasing`: refuse time going back)."""
+    records = _records(path, increasing)
     header = next(records)
     return header, [frame for frame, _ in records]
 
@@ -111,7 +135,7 @@ def to_input_recording(path: str | Path) -> Recording:
     whose raw position is NaN -> NOT_TRACKED; a repaired joint the sensor had only inferred comes back as
     TRACKED, which is the information `track` keeps.
     """
-    records = _records(path)
+    records = _records(path, increasing=True)
     header = next(records)
     frames = [Frame(frame.t, tuple(Body(b.id, b.raw.astype(np.float64), _input_state(b.raw, b.state, track))
                                    for b, track in zip(frame.bodies, tracks)))
@@ -127,7 +151,7 @@ def _input_state(raw: np.ndarray, state: np.ndarray, track: np.ndarray | None) -
     return tracking
 
 
-def _records(path: str | Path) -> Iterator[Any]:
+def _records(path: str | Path, increasing: bool = False) -> Iterator[Any]:
     """Yield the checked header, then (frame, tracks) for each complete frame."""
     with open(path, "rb") as f:
         unpacker = msgpack.Unpacker(f, raw=False)
@@ -141,7 +165,7 @@ def _records(path: str | Path) -> Iterator[Any]:
         except (ValueError, msgpack.UnpackException) as e:
             raise RecordingFormatError(f"{path}: not a physkel recording: not msgpack ({describe(e)})") from None
         yield header
-        index = 0
+        index, last_t = 0, None
         while True:
             offset = unpacker.tell()
             try:
@@ -155,6 +179,13 @@ def _records(path: str | Path) -> Iterator[Any]:
             if (frame.layout, frame.sensor) != (header["layout"], header["sensor"]):
                 raise _corrupt(path, index, offset, f"frame is {frame.layout!r} from {frame.sensor!r}, the "
                                                     f"header says {header['layout']!r} from {header['sensor']!r}")
+            if last_t is not None and abs(frame.t - last_t) > MAX_GAP:
+                raise _corrupt(path, index, offset, f"t jumps from {last_t:.6g} to {frame.t:.6g} s (more than "
+                                                    f"{MAX_GAP:.0f} s)")
+            if increasing and last_t is not None and frame.t < last_t:
+                raise _corrupt(path, index, offset, f"t goes back from {last_t:.6g} to {frame.t:.6g} s; replay "
+                                                    f"and correct need time that never goes back")
+            last_t = frame.t
             yield frame, tracks
             index += 1
         if offset < os.fstat(f.fileno()).st_size:

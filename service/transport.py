@@ -1,4 +1,6 @@
-"""Zenoh set up for this job: the session from our configuration, and the key expressions we use."""
+"""Zenoh set up for this job: the session from our configuration, and the key expressions we use. A
+session that cannot open (an endpoint Zenoh refuses, a port in use, a router that does not answer in
+client mode, a bad config_file) raises TransportError: one line saying what was asked and Zenoh's reason."""
 from __future__ import annotations
 
 import json
@@ -6,6 +8,12 @@ import threading
 from typing import Callable
 
 import zenoh
+
+from physkel.service.config import zenoh_message
+
+
+class TransportError(ValueError):
+    """A Zenoh session that could not be opened; the message names the endpoints and the reason."""
 
 PRIORITIES = {"real_time": zenoh.Priority.REAL_TIME, "interactive_high": zenoh.Priority.INTERACTIVE_HIGH,
               "interactive_low": zenoh.Priority.INTERACTIVE_LOW, "data_high": zenoh.Priority.DATA_HIGH,
@@ -21,7 +29,10 @@ def keys(sensor: str) -> dict[str, str]:
 
 def session_config(zc: dict) -> zenoh.Config:
     """A Zenoh config from our [zenoh] section (a full Zenoh config_file first, if given)."""
-    config = zenoh.Config.from_file(zc["config_file"]) if zc.get("config_file") else zenoh.Config()
+    try:
+        config = zenoh.Config.from_file(zc["config_file"]) if zc.get("config_file") else zenoh.Config()
+    except zenoh.ZError as e:
+        raise TransportError(f"zenoh.config_file {zc['config_file']}: {zenoh_message(e)}") from None
     config.insert_json5("mode", json.dumps(zc["mode"]))
     config.insert_json5("scouting/multicast/enabled", json.dumps(bool(zc["multicast_scouting"])))
     if zc["mode"] == "peer":
@@ -31,7 +42,16 @@ def session_config(zc: dict) -> zenoh.Config:
 
 
 def open_session(zc: dict) -> zenoh.Session:
-    return zenoh.open(session_config(zc))
+    config = session_config(zc)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as e:
+        asked = [f"{zc['mode']} mode"]
+        if zc["mode"] == "peer" and zc["listen"]:
+            asked.append(f"listen {', '.join(zc['listen'])}")
+        if zc["connect"]:
+            asked.append(f"connect {', '.join(zc['connect'])}")
+        raise TransportError(f"zenoh: cannot open a session ({'; '.join(asked)}): {zenoh_message(e)}") from None
 
 
 def frame_publisher(session: zenoh.Session, sensor: str, pc: dict):

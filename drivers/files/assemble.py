@@ -6,6 +6,10 @@ import numpy as np
 
 from physkel.dynamics.frames import NOT_TRACKED, Body, Frame, Recording
 
+# s: the longest step between two frames that a recording may hold. Larger jumps are corrupt timestamps
+# (a LabanotationSuite tick count of 1e25 is 1e18 s): replaying them would wait for ever.
+MAX_GAP = 3600.0
+
 
 def invalid_state(raw: np.ndarray) -> int:
     """Flat index of the first tracking state read from a file that is not 0, 1 or 2, else -1."""

@@ -41,6 +41,8 @@ FPS = 30.0
 CMU_UNIT = 0.05644  # metres per CMU unit (mocap.cs.cmu.edu FAQ)
 AXES = {"X": 0, "Y": 1, "Z": 2}
 V2_OF_V1 = {"HipCenter": "SpineBase", "Spine": "SpineMid", "ShoulderCenter": "SpineShoulder"}
+MAX_JOINTS = 1024               # joints and End Sites (CMU conversions have 31-100)
+MIN_FRAME_TIME, MAX_FRAME_TIME = 1e-4, 1.0   # s: 10 kHz to 1 Hz
 OPTIONAL = {"HandTipLeft", "ThumbLeft", "HandTipRight", "ThumbRight"}  # NaN + NOT_TRACKED if not in the file
 
 
@@ -119,6 +121,11 @@ def _parse_header(source: str, header: list[str]) -> tuple[_Skeleton, int, float
         return value
 
     def joint(name: str, parent: int, end: bool) -> None:
+        """Read a joint's '{', OFFSET and CHANNELS (an End Site's '{ OFFSET }'); its children follow."""
+        nonlocal pos
+        if len(sk.names) >= MAX_JOINTS:
+            raise RecordingError(f"{source}: line {tokens[pos - 1][1]}: expected at most {MAX_JOINTS} joints and "
+                                 f"End Sites, found more (joint {name!r})")
         index = len(sk.names)
         sk.names.append(name)
         sk.parents.append(parent)
@@ -130,37 +137,49 @@ def _parse_header(source: str, header: list[str]) -> tuple[_Skeleton, int, float
             take("}")
             return
         take("CHANNELS")
-        for _ in range(number("a channel count", int)):
+        count = number("a channel count", int)
+        if not 0 <= count <= 6:
+            pos -= 1
+            fail("a channel count of 0 to 6")
+        for _ in range(count):
             axis, kind = peek()[:1].upper(), peek()[1:].lower()
             if axis not in AXES or kind not in ("position", "rotation"):
                 fail("a channel like Xposition or Zrotation")
             take()
             sk.channels[index].append((sk.width, kind, AXES[axis]))
             sk.width += 1
-        while peek() != "}":
-            if peek().upper() == "JOINT":
-                take()
-                joint(take(None, "a joint name"), index, False)
-            elif peek().lower() == "end":
-                take()
-                take("Site")
-                joint(f"{name}/end", index, True)
-            else:
-                fail("JOINT, End Site or }")
-        take()
+        open_joints.append(index)
 
     take("HIERARCHY")
     take("ROOT")
+    open_joints: list[int] = []     # joints whose '}' is still to come (a stack: nesting has no depth limit)
     joint(take(None, "the root's name"), -1, False)
+    while open_joints:
+        current = open_joints[-1]
+        if peek() == "}":
+            take()
+            open_joints.pop()
+        elif peek().upper() == "JOINT":
+            take()
+            joint(take(None, "a joint name"), current, False)
+        elif peek().lower() == "end":
+            take()
+            take("Site")
+            joint(f"{sk.names[current]}/end", current, True)
+        else:
+            fail("JOINT, End Site or }")
     take("MOTION")
     take("Frames:")
     n_frames = number("the frame count", int)
     take("Frame")
     take("Time:")
     frame_time = number("the frame time")
-    if n_frames < 1 or not frame_time > 0:
+    if not MIN_FRAME_TIME <= frame_time <= MAX_FRAME_TIME:
         pos -= 1
-        fail(f"at least 1 frame and a positive frame time (frames {n_frames})")
+        fail(f"a frame time of {MIN_FRAME_TIME} to {MAX_FRAME_TIME} s")
+    if n_frames < 1:
+        pos -= 4
+        fail("at least 1 frame")
     return sk, n_frames, frame_time
 
 
@@ -202,6 +221,8 @@ MAX_JOINT_SPEED = 15.0   # m/s: faster than any human joint moves (a kick's foot
 def _without_bind_pose(sk: _Skeleton, values: np.ndarray, metres_per_second: float) -> np.ndarray:
     """Drop the lead-in from the bind (T-) pose that the Daz and fairmotion conversions put before the
     motion: leading frames from which some joint would have to move faster than MAX_JOINT_SPEED."""
+    if len(values) < 2:
+        return values
     head = _forward_kinematics(sk, values[:min(len(values), 60)])
     speed = np.linalg.norm(np.diff(head, axis=0), axis=2).max(axis=1) * metres_per_second
     fast = speed > MAX_JOINT_SPEED
