@@ -35,4 +35,5 @@ def read_labanotation(path: str | Path) -> Recording:
     bad = invalid_state(joints[..., 3])
     if bad >= 0:
         text.fail(bad // N_JOINTS, "a tracking state 0, 1 or 2", repr(joints[..., 3].flat[bad].item()))
-    return recording("kinect_v2", source, t, joints[..., :3], joints[..., 3].astype("uint8"))
+    return recording("kinect_v2", source, t, joints[..., :3], joints[..., 3].astype("uint8"),
+                     where=lambda k: f"line {k + 1}")

@@ -50,4 +50,5 @@ def read_msr_action3d(path: str | Path) -> Recording:
         text.fail(frame * N_JOINTS + int(ROW_OF[k]), "a confidence in [0, 1]",
                   repr(c.flat[outside[0]].item()))
     state = np.where(c == 0, INFERRED, TRACKED).astype(np.uint8)
-    return recording(KINECT_V1.name, source, np.arange(n_frames) / FPS, rows[..., :3], state)
+    return recording(KINECT_V1.name, source, np.arange(n_frames) / FPS, rows[..., :3], state,
+                     where=lambda k: f"line {k * N_JOINTS + 1} (frame {k})")

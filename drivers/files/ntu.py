@@ -17,7 +17,7 @@ import numpy as np
 
 from physkel.dynamics.frames import NOT_TRACKED, Body, Frame, Recording
 
-from .assemble import invalid_state
+from .assemble import drop_collapsed, invalid_state
 from .scan import RecordingError, Text
 
 FPS = 30.0
@@ -88,6 +88,8 @@ def read_ntu(path: str | Path) -> Recording:
         text.fail(int(lines.flat[bad]), "a tracking state 0, 1 or 2", repr(block[..., 3].flat[bad].item()))
     state = block[..., 3].astype(np.uint8)
     positions = block[..., :3].copy()  # C-contiguous per body, as kernels expect
+    if len(body_at):
+        drop_collapsed(source, positions, state, lambda k: locate(body_at[k]))
     positions[state == NOT_TRACKED] = np.nan
     bodies = [Body(k, p, s) for k, p, s in zip(ids, positions, state)]
     frames, b = [], 0

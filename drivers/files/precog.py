@@ -54,4 +54,5 @@ def read_precog(path: str | Path) -> Recording:
     column = [names.index(n) for n in KINECT_V1.names]
     xyz = xyz[:, column]
     state = np.where((xyz == 0).all(axis=2), NOT_TRACKED, TRACKED).astype(np.uint8)
-    return recording(KINECT_V1.name, source, np.arange(len(fields)) / FPS, xyz, state)
+    return recording(KINECT_V1.name, source, np.arange(len(fields)) / FPS, xyz, state,
+                     where=lambda k: f"line {k + 2} (frame {k})")
