@@ -65,9 +65,11 @@ class RateLimited:
         self.logger, self.period = logger, period
         self._last: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
+        self.total = 0                     # every call, logged or not
 
     def warning(self, topic: str, msg: str, *args, **extra) -> None:
         now = time.monotonic()
+        self.total += 1
         if now - self._last.get(topic, -self.period) < self.period:
             self._suppressed[topic] = self._suppressed.get(topic, 0) + 1
             return

@@ -173,4 +173,5 @@ def watch(config: dict, prefix: str, duration: float | None) -> int:
             sub.undeclare()
     finally:
         session.close()
+    log.info("watched", extra={"event": "watched", "ignored": board.warn.total})
     return 0
