@@ -140,6 +140,8 @@ def to_input_recording(path: str | Path) -> Recording:
     frames = [Frame(frame.t, tuple(Body(b.id, b.raw.astype(np.float64), _input_state(b.raw, b.state, track))
                                    for b, track in zip(frame.bodies, tracks)))
               for frame, tracks in records]
+    if not frames:
+        raise RecordingFormatError(f"{path}: frame 0: the recording ends after its header (no complete frame)")
     return Recording(header["layout"], str(path), frames, sensor=header["sensor"])
 
 

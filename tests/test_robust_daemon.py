@@ -12,8 +12,8 @@ import msgpack
 
 from physkel.service.protocol import encode_header
 
+from hostile import forged_frame as forged
 from service_helpers import FIXTURE, REPO, endpoint, free_port, physkel, session, wait_alive
-from test_robust_service import forged
 
 
 def test_replays_with_time_jumps_are_refused_at_start_in_one_line(tmp_path):

@@ -10,12 +10,10 @@ import threading
 import time
 
 import msgpack
-import numpy as np
 
-from physkel.service.protocol import encode_frame
 from physkel.service.recording import read_physkel_recording
-from physkel.dynamics.frames import CorrectedBody, CorrectedFrame
 
+from hostile import FORGED_SEQ, forged_frame as forged
 from service_helpers import FIXTURE, REPO, endpoint, free_port, physkel, session, terminate, wait_alive
 
 N_FRAMES = 40
@@ -24,13 +22,6 @@ N_FRAMES = 40
 def serve(port, sensor, delay=4.0, loop=False, extra=()):
     source = f"replay:{FIXTURE}?speed=2&delay={delay}" + ("&loop=1" if loop else "")
     return physkel("serve", "--source", source, "--listen", endpoint(port), "--sensor-id", sensor, *extra)
-
-
-def forged(sensor, layout="kinect_v2", seq=10_000, t=1.0):
-    n = 25 if layout == "kinect_v2" else 20
-    body = CorrectedBody(7, np.ones((n, 3), np.float32), np.ones((n, 3), np.float32), np.zeros(n, np.uint8),
-                         np.zeros(n, np.float32))
-    return encode_frame(CorrectedFrame(seq, t, layout, sensor, (body,)))
 
 
 class Lines:
@@ -96,7 +87,7 @@ def test_record_keeps_every_sensor_whatever_comes_first(tmp_path):
         assert header["config"]["sensor"]["source"].startswith("replay:Ges03_drawlines_cut.csv")
     _, evil = read_physkel_recording(tmp_path / "session.evil.physkel")      # its own file, harmless
     _, other = read_physkel_recording(tmp_path / "session.t11.kinect_v1.physkel")
-    assert len(evil) == 1 and len(other) == 1 and other[0].seq == 10_000
+    assert len(evil) == 1 and len(other) == 1 and other[0].seq == FORGED_SEQ
     events = [json.loads(line) for line in err.splitlines() if line.startswith("{")]
     skipped = [e for e in events if e.get("event") == "skipped"]
     assert {"message on physkel/t11/frames skipped: message: expected a map, got int"} <= {e["msg"] for e in skipped}

@@ -60,7 +60,13 @@ def recording(layout: str, source: str, t: np.ndarray, positions: np.ndarray, st
     words where frame k is in the file (default "frame k")."""
     positions = np.array(positions, dtype=np.float64, order="C")
     state = np.array(state, dtype=np.uint8, order="C")
-    drop_collapsed(source, positions, state, where or (lambda k: f"frame {k}"))
+    where = where or (lambda k: f"frame {k}")
+    overflow = ~np.isfinite(positions).all(axis=2) & (state != NOT_TRACKED)
+    if overflow.any():
+        frame, joint = np.argwhere(overflow)[0]
+        raise RecordingError(f"{source}: {where(int(frame))}: expected finite joint positions, found joint {joint} "
+                             f"at {positions[frame, joint].tolist()}")
+    drop_collapsed(source, positions, state, where)
     positions[state == NOT_TRACKED] = np.nan
     frames = [Frame(tk, (Body(body_id, p, s),)) for tk, p, s in zip(t.tolist(), positions, state)]
     return Recording(layout, source, frames, columns=(np.asarray(t, dtype=np.float64), positions, state, body_id))

@@ -26,6 +26,7 @@ kept, otherwise positions are interpolated linearly.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -117,6 +118,8 @@ def _parse_header(source: str, header: list[str]) -> tuple[_Skeleton, int, float
             value = cast(peek())
         except ValueError:
             fail(what)
+        if not math.isfinite(value):
+            fail(what)
         take()
         return value
 
@@ -195,7 +198,13 @@ def _axis_rotations(axis: int, degrees: np.ndarray) -> np.ndarray:
 
 
 def _forward_kinematics(sk: _Skeleton, motion: np.ndarray) -> np.ndarray:
-    """World positions (F, joints, 3) in file units of every joint for `motion` (F, channels)."""
+    """World positions (F, joints, 3) in file units of every joint for `motion` (F, channels); absurd
+    values may overflow to inf, which `recording` then refuses."""
+    with np.errstate(all="ignore"):
+        return _chain(sk, motion)
+
+
+def _chain(sk: _Skeleton, motion: np.ndarray) -> np.ndarray:
     n = len(motion)
     positions = np.empty((n, len(sk.names), 3))
     rotations = np.empty((n, len(sk.names), 3, 3))

@@ -58,6 +58,8 @@ def read_ntu(path: str | Path) -> Recording:
     i = 1
     try:
         n_frames = text.integer(0, "the frame count")
+        if n_frames == 0:
+            text.fail(0, "a frame count of at least 1", "0")
         per_frame = []
         for _ in range(n_frames):
             frame_at.append(i)

@@ -89,7 +89,9 @@ def _scan(buf, sep):
         if digits == 0 or not end:
             return values[:nv], counts, starts, line, i
         v = float(mantissa)
-        if exponent >= 0:
+        if mantissa == 0:
+            v = 0.0                               # 0e99999: zero, not 0 * inf
+        elif exponent >= 0:
             v = v * _POW10[exponent] if exponent <= 22 else v * 1e22 * 10.0 ** (exponent - 22)
         elif exponent >= -22:
             v = v / _POW10[-exponent]
@@ -137,8 +139,9 @@ class Text:
             return "end of file"
         if i == self.bad:
             near = self.data[self._bad_at:self._bad_at + 40]
-            token = (near.replace(self._sep, b" ") if self._sep else near).split()[0]
-            return repr(token.decode("utf-8", "replace"))
+            stops = b" \t\r\n" + self._sep       # the scanner's separators (not all of bytes.split's)
+            end = next((k for k, c in enumerate(near) if c in stops), len(near))
+            return repr(near[:end].decode("utf-8", "replace"))
         return f"{self.counts[i]} number" + ("" if self.counts[i] == 1 else "s")
 
     def fail(self, i: int, expected: str, found: str | None = None):
