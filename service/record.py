@@ -10,9 +10,10 @@ What a message belongs to is the key it arrived on (physkel/<sensor>/frames), ne
 message that is not a valid protocol-v1 frame, or whose `sensor` is not its key's, is skipped and counted
 (one log line per sensor every few seconds at most), and nothing in it changes what is kept of others.
 A sensor's header takes its layout and configuration from the daemon itself (its physkel/<sensor>/info
-queryable); frames that arrive before the answer wait in memory, then are written in order. If no daemon
-answers, the header has the first frame's layout and an empty config (logged). A valid frame in another
-layout than its sensor's goes to PATH with `.<layout>` added instead of being dropped. Sensor names are
+queryable, every reply read since a junk reply may come first); frames that arrive before the answer wait
+in memory (up to MAX_PENDING), then are written in order. If no daemon answers, the header has the layout
+most of the waiting frames have and an empty config (logged). A valid frame in another layout than its
+sensor's goes to PATH with `.<layout>` added instead of being dropped. Sensor names are
 percent-encoded where a file name could not hold them.
 """
 from __future__ import annotations
@@ -27,6 +28,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 import msgpack
+import zenoh
 
 from physkel.dynamics.layouts import LAYOUTS
 from physkel.service import transport
@@ -35,7 +37,8 @@ from physkel.service.protocol import ProtocolError, decode_frame
 from physkel.service.recording import RecordingWriter
 
 log = logging.getLogger("physkel.record")
-INFO_TIMEOUT = 2.0      # s to wait for a daemon's info before writing its frames with what they say
+INFO_TIMEOUT = 2.0      # s to wait for the replies to one info query
+INFO_TRIES = 3          # queries before writing a sensor's frames without its daemon's info
 MAX_PENDING = 3000      # frames of one sensor kept in memory while its info is awaited (100 s at 30 Hz)
 MAX_SENSORS = 64        # files one recorder opens at most (sensor names come from the network)
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
@@ -89,14 +92,20 @@ class Recorder:
         self.inbox.put(("frame", str(sample.key_expr), bytes(sample.payload)))
 
     def _ask_info(self, name: str) -> None:
+        """Every reply to physkel/<name>/info (none consolidated away: one may be junk), asked up to
+        INFO_TRIES times; the first valid one goes to the inbox, or None."""
         info = None
-        try:
-            for reply in self.session.get(transport.keys(name)["info"], timeout=INFO_TIMEOUT):
-                info = _valid_info(reply, name)
-                if info is not None:
-                    break
-        except Exception as e:   # noqa: BLE001 - a failed query only costs the header its config
-            log.warning("info of %s not available: %s", name, e, extra={"event": "info_unavailable"})
+        for _ in range(INFO_TRIES):
+            try:
+                for reply in self.session.get(transport.keys(name)["info"], timeout=INFO_TIMEOUT,
+                                              target=zenoh.QueryTarget.ALL,
+                                              consolidation=zenoh.ConsolidationMode.NONE):
+                    info = info or _valid_info(reply, name)
+            except Exception as e:   # noqa: BLE001 - a failed query only costs the header its config
+                log.warning("info of %s not available: %s", name, e, extra={"event": "info_unavailable"})
+            if info is not None:
+                break
+            time.sleep(INFO_TIMEOUT / 4)
         self.inbox.put(("info", name, info))
 
     # -- the recorder's own thread
@@ -145,7 +154,7 @@ class Recorder:
         while sensor.pending:
             payload, frame = sensor.pending[0]
             if sensor.primary is None:
-                sensor.primary = sensor.info["layout"] if sensor.info else frame.layout
+                sensor.primary = sensor.info["layout"] if sensor.info else _most_common_layout(sensor.pending)
             try:
                 writer = sensor.writers.get(frame.layout) or self._open(sensor, frame.layout)
                 writer.write_message(payload, frame)
@@ -186,6 +195,11 @@ class Recorder:
                     counts[str(writer.path)] = writer.frames
                     writer.close()
         return counts
+
+
+def _most_common_layout(pending) -> str:
+    layouts = [frame.layout for _, frame in pending]
+    return max(set(layouts), key=layouts.count)
 
 
 def _valid_info(reply, name: str) -> dict | None:
