@@ -258,10 +258,10 @@ def zenoh_message(e: Exception) -> str:
 def public_config(config: dict) -> dict:
     """`config` as other machines may see it (info, status): file paths reduced to their names."""
     out = copy.deepcopy(config)
-    source = out["sensor"]["source"]
-    if source.startswith("replay:"):
-        path, mark, query = source[len("replay:"):].partition("?")
-        out["sensor"]["source"] = f"replay:{Path(path).name}{mark}{query}"
+    scheme, colon, rest = out["sensor"]["source"].partition(":")
+    path, mark, query = rest.partition("?")
+    if colon and "/" in path:                 # replay:PATH, video:PATH, webcam:/dev/videoN
+        out["sensor"]["source"] = f"{scheme}:{Path(path).name}{mark}{query}"
     if out["zenoh"]["config_file"]:
         out["zenoh"]["config_file"] = Path(out["zenoh"]["config_file"]).name
     return out

@@ -1,7 +1,8 @@
 """A hostile Zenoh peer for tests and benchmarks/soak.py: from its own session it sends garbage, forged and
-oversized messages on every physkel key of a sensor (frames, status, info, alive) and of forged sensors,
-queries the daemon's info with junk, answers info queries itself with garbage and holds a liveliness token
-of a sensor that does not exist. Everything it sends is a valid Zenoh message: the attack is on physkel."""
+oversized messages on every physkel key of a sensor (frames, status, info, latest, alive) and of forged
+sensors, queries the daemon's info and latest with junk, answers info queries itself with garbage and
+holds a liveliness token of a sensor that does not exist. Everything it sends is a valid Zenoh message:
+the attack is on physkel."""
 from __future__ import annotations
 
 import os
@@ -36,7 +37,7 @@ def payloads(sensor: str, oversized: int = 10 << 20) -> list[tuple[str, bytes]]:
     real = forged_frame(sensor)
     junk = [b"", b"\xc1", msgpack.packb(5), msgpack.packb([1, 2, 3]), b"\x91" * 100_000 + b"\x01",
             b"\xdd\xff\xff\xff\xff", real[:-9], os.urandom(2000)]
-    out = [("frames", p) for p in junk] + [("status", p) for p in junk] + [("info", p) for p in junk]
+    out = [(key, p) for key in ("frames", "status", "info", "latest") for p in junk]
     out += [("alive", b"\xc1")]
     out += [("frames", forged_frame("someone-else")), ("frames", forged_frame(sensor, "kinect_v1")),
             ("frames", _nan_frame(sensor)),
@@ -82,7 +83,8 @@ class Hostile:
                 for suffix, payload in big:
                     self.session.put(f"physkel/{self.sensor}/{suffix}", payload)
                     self.sent += 1
-            list(self.session.get(f"physkel/{self.sensor}/info?junk=\x7f%ff;;", timeout=0.2))
+            for key in ("info", "latest"):
+                list(self.session.get(f"physkel/{self.sensor}/{key}?junk=\x7f%ff;;", timeout=0.2))
             rounds += 1
             self._stop.wait(len(small) / self.rate)
 

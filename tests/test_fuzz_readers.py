@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 FIXTURES = REPO / "tests/fixtures"
 LABAN = FIXTURES / "labanotation/Ges03_drawlines_cut.csv"
 NAMES = {"ntu": "S001C001P001R001A001.skeleton", "labanotation": "capture.csv", "precog": "Seq1.csv",
-         "msr_action3d": "a01_s01_e01_skeleton3D.txt", "bvh": "clip.bvh"}
+         "msr_action3d": "a01_s01_e01_skeleton3D.txt", "keraal": "G3-Kinect-CTK-P1T1.txt", "bvh": "clip.bvh"}
 TOKENS = [b"nan", b"inf", b"1e999", b"-0", b"99999999999999999999999", b"", b"1.2.3", b"\xff", b"-", b"1e-400",
           b"18446744073709551616", b"3", b"0", b"\r", b";", b",", b"\n", b"{", b"}", b"JOINT", b"End Site"]
 
@@ -51,6 +51,7 @@ def _msr_seed() -> bytes:
 
 SEEDS = {"ntu": [_ntu_seed()], "labanotation": [LABAN.read_bytes()],
          "precog": [(FIXTURES / "precog/Seq1_1_cut.csv").read_bytes()], "msr_action3d": [_msr_seed()],
+         "keraal": [p.read_bytes() for p in sorted(FIXTURES.glob("keraal/*Kinect*.txt"))],
          "bvh": [p.read_bytes() for p in sorted(FIXTURES.glob("cmu/*/*.bvh"))]}
 
 
@@ -140,12 +141,17 @@ def test_fuzz_msr_action3d():
     _fuzz("msr_action3d")
 
 
+def test_fuzz_keraal():
+    _fuzz("keraal")
+
+
 def test_fuzz_bvh():
     _fuzz("bvh")
 
 
 def test_seeds_are_valid_recordings():
-    """The mutations start from files each reader accepts."""
+    """Every reader is fuzzed, and the mutations start from files it accepts."""
+    assert set(SEEDS) == set(READERS) == set(NAMES)
     with tempfile.TemporaryDirectory() as d:
         for fmt, seeds in SEEDS.items():
             for seed in seeds:

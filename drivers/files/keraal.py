@@ -75,7 +75,8 @@ def read_keraal(path: str | Path) -> Recording:
     source, rows = _rows(path, N_JOINTS * FIELDS, f"{N_JOINTS} Kinect v2 joints x x y z qx qy qz qw")
     xyz = rows[..., :3]
     state = np.where((xyz == 0).all(axis=2), NOT_TRACKED, TRACKED).astype(np.uint8)
-    return recording(KINECT_V2.name, source, np.arange(len(rows)) / KINECT_FPS, xyz, state)
+    return recording(KINECT_V2.name, source, np.arange(len(rows)) / KINECT_FPS, xyz, state,
+                     where=lambda k: f"line {k + 1}")
 
 
 def read_keraal_vicon(path: str | Path) -> ViconRecording:
