@@ -6,8 +6,8 @@ full disk, copy of a live file) still reads back every complete frame: an incomp
 cut and is dropped silently. Anything else that is not a frame map raises RecordingFormatError naming the
 file, the frame index and the byte offset where that frame starts, and so does a time jump of more than an
 hour between frames (a corrupt `t`). Replaying or re-processing also needs time that never goes back
-(`increasing=True`); a daemon that was restarted mid-recording is the usual cause. `to_input_recording` turns a recording
-back into input frames to run the pipeline on it again.
+(`increasing=True`); a daemon that was restarted mid-recording is the usual cause. `to_input_recording`
+turns a recording back into input frames to run the pipeline on it again.
 """
 from __future__ import annotations
 

@@ -113,7 +113,8 @@ def check_outcome(read, path: Path, data: bytes, error=RecordingError, where="li
                 assert np.isfinite(b.positions[b.state != 0]).all()
 
 
-FUZZ = settings(max_examples=int(os.environ.get("PHYSKEL_FUZZ_EXAMPLES", 300)), deadline=None, suppress_health_check=list(HealthCheck), database=None)
+FUZZ = settings(max_examples=int(os.environ.get("PHYSKEL_FUZZ_EXAMPLES", 300)), deadline=None,
+                suppress_health_check=list(HealthCheck), database=None)
 
 
 def _fuzz(fmt):

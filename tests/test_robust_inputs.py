@@ -54,7 +54,8 @@ def test_bvh_nested_5000_deep_frame_time_inf_and_frames_1e12_are_one_line(tmp_pa
                                     for i in range(5000)) + "}\n" * 5001)
     cases = {bvh_with(tmp_path, "deep.bvh", "Frames: 1", "Frame Time: 0.0083333", [" ".join(["0"] * 15006)],
                       header=deep): "at most 1024 joints",
-             bvh_with(tmp_path, "inf.bvh", time_line="Frame Time: inf"): "line 187: expected the frame time, found 'inf'",
+             bvh_with(tmp_path, "inf.bvh", time_line="Frame Time: inf"):
+                 "line 187: expected the frame time, found 'inf'",
              bvh_with(tmp_path, "huge.bvh", frames_line="Frames: 1000000000000"): "found end of file"}
     for path, needle in cases.items():
         one_line(run("correct", path, "-o", tmp_path / "x.physkel"), str(path), needle)

@@ -1,7 +1,8 @@
 """Microsoft LabanotationSuite Kinect v2 captures (`.csv`): one frame per line, a timestamp in 100 ns
 ticks then 25 x `x,y,z,trackingState` in Kinect v2 SDK joint order and camera space metres, a trailing
 comma. One body. The sensor runs at ~30.3 fps and drops frames (gaps of 2 frame periods occur), so t is the
-real timestamp in seconds from the first frame, and must increase by at most an hour per frame; NOT_TRACKED joints get NaN positions.
+real timestamp in seconds from the first frame, and must increase, by at most an hour per frame;
+NOT_TRACKED joints get NaN positions.
 """
 from __future__ import annotations
 
