@@ -40,14 +40,17 @@ class Published:
 def test_daemon_recorder_and_watch_under_a_hostile_peer(tmp_path):
     port, hostile_port = free_port(), free_port()
     env = {**os.environ, "PHYSKEL_LOGGING_FORMAT": "json", "PYTHONUNBUFFERED": "1"}
+    # congestion control BLOCK: on a loaded machine DROP may lose a frame in the transport (by design, see
+    # benchmarks/soak.py); what is under test here is that physkel itself never loses or refuses one
+    daemon_env = {**env, "PHYSKEL_PUBLISH_CONGESTION_CONTROL": '"block"'}
     peers = ["--connect", endpoint(port), "--connect", endpoint(hostile_port)]
 
-    def start(*args):
+    def start(*args, env=env):
         return subprocess.Popen([sys.executable, "-m", "physkel", *map(str, args)], cwd=REPO, env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     daemon = start("serve", "--source", f"replay:{FIXTURE}?loop=1&speed=3&delay=8", "--listen", endpoint(port),
-                   "--sensor-id", "t20")
+                   "--sensor-id", "t20", env=daemon_env)
     procs = [daemon]
     try:
         probe = session(connect=[endpoint(port)])

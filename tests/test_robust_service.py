@@ -20,8 +20,11 @@ N_FRAMES = 40
 
 
 def serve(port, sensor, delay=4.0, loop=False, extra=()):
+    """A daemon with congestion control BLOCK: DROP may lose a frame in the transport on a loaded machine
+    (by design); these tests are about what physkel keeps of what arrives."""
     source = f"replay:{FIXTURE}?speed=2&delay={delay}" + ("&loop=1" if loop else "")
-    return physkel("serve", "--source", source, "--listen", endpoint(port), "--sensor-id", sensor, *extra)
+    return physkel("serve", "--source", source, "--listen", endpoint(port), "--sensor-id", sensor, *extra,
+                   env={"PHYSKEL_PUBLISH_CONGESTION_CONTROL": '"block"'})
 
 
 class Lines:
