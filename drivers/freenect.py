@@ -64,8 +64,8 @@ EVENT_TIMEOUT = 0.1     # s per freenect_process_events_timeout: stop() is notic
 TILT_PERIOD = 0.1       # s between accelerometer reads in the event thread
 
 
-class FreenectError(RuntimeError):
-    """A libfreenect call failed, or the library is missing."""
+class FreenectError(OSError):
+    """A libfreenect call failed, the device is absent, or the library is missing."""
 
 
 class _FrameMode(Structure):

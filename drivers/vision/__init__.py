@@ -7,6 +7,7 @@ line when it is missing."""
 from __future__ import annotations
 
 import importlib
+import os
 
 EXTRA = "pip install 'physkel[vision]'"
 
@@ -24,7 +25,10 @@ def require_mediapipe():
 
 
 def require_cv2():
-    """The cv2 module (OpenCV, which the vision extra brings), or VisionUnavailable."""
+    """The cv2 module (OpenCV, which the vision extra brings), or VisionUnavailable. OpenCV's own warnings
+    (printed to stderr, where the daemon logs JSON lines) are limited to errors unless OPENCV_LOG_LEVEL says
+    otherwise; our messages say what failed."""
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     try:
         return importlib.import_module("cv2")
     except ImportError as e:

@@ -85,6 +85,9 @@ class WebcamSource(_Tracked):
         super().__init__()
         self._cv2 = cv2
         self.sensor = f"webcam:{device}"
+        if not Path(device).exists():
+            self.tracker.close()
+            raise ValueError(f"webcam {device}: no such device (`physkel devices` lists the webcams)")
         self._cap = cv2.VideoCapture(device, cv2.CAP_V4L2)
         if not self._cap.isOpened():
             self.tracker.close()
