@@ -150,3 +150,20 @@ def test_freenect_dump_tracked_through_the_daemon_to_a_subscriber(tmp_path, shar
         # depth from the registered depth image: the plane, pushed to the joint centres
         assert abs(j["SpineBase"][2] - (DEPTH_M - 0.011 + 0.039)) < 0.05
     assert with_body >= 0.9 * len(frames.messages)
+
+
+def test_auto_chooses_libfreenect_and_says_why_nite2_was_skipped(tmp_path, shared_data):
+    make_dump(tmp_path / "dump", colour_image(shared_data), seconds=30)
+    port = free_port()
+    with physkel("serve", "--source", "auto", "--listen", endpoint(port), "--sensor-id", "fa",
+                 env=fakenect_env(tmp_path / "dump")) as proc:
+        s = session(connect=[endpoint(port)])
+        try:
+            assert wait_alive(s, "fa", timeout=60)
+        finally:
+            s.close()
+        assert terminate(proc)[0] == 0
+        logs = [json.loads(line) for line in proc.stderr.read().splitlines() if line.startswith("{")]
+    chosen = [r for r in logs if r.get("event") == "source_chosen"]
+    assert len(chosen) == 1 and chosen[0]["chosen"].startswith("freenect")
+    assert len(chosen[0]["skipped"]) == 1 and chosen[0]["skipped"][0].startswith("NiTE2: ")
