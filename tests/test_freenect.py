@@ -167,3 +167,13 @@ def test_auto_chooses_libfreenect_and_says_why_nite2_was_skipped(tmp_path, share
     chosen = [r for r in logs if r.get("event") == "source_chosen"]
     assert len(chosen) == 1 and chosen[0]["chosen"].startswith("freenect")
     assert len(chosen[0]["skipped"]) == 1 and chosen[0]["skipped"][0].startswith("NiTE2: ")
+
+
+def test_devices_lists_the_libfreenect_kinect_and_the_webcams(tmp_path, shared_data):
+    make_dump(tmp_path / "dump", colour_image(shared_data), seconds=1)
+    out = subprocess.run([sys.executable, "-m", "physkel", "devices"], cwd=REPO, capture_output=True, text=True,
+                         timeout=60, env={**os.environ, **fakenect_env(tmp_path / "dump")})
+    assert out.returncode == 0, out.stderr[-1000:]
+    lines = out.stdout.splitlines()
+    assert any(l.startswith("libfreenect device freenect:0: Kinect v1") for l in lines)
+    assert any(l.startswith(("webcam /dev/video", "webcams: none")) for l in lines)
