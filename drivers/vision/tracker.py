@@ -5,9 +5,10 @@ wheel: nothing is downloaded), its 33 landmarks lifted to metres and mapped onto
 
 Why MediaPipe's own Pose API rather than its .tflite files run by ai-edge-litert: the models are the same
 and only reachable by installing the mediapipe wheel, with all its dependencies, so running them
-ourselves would add ai-edge-litert (59 MB) to the same footprint and leave us the person detector's anchor
+ourselves would add ai-edge-litert (59 MB) to the same footprint, and leave us the person detector's anchor
 decoding, the rotated region of interest and the landmark-to-region tracking, which MediaPipe's graph
-already does (measured: benchmarks/tracker.py).
+already does. Its graph costs 1.09 x one pass of the bare landmark network through ai-edge-litert on the
+same core in the same run (benchmarks/tracker.py): nothing worth winning back.
 
 Tracking state per joint from the landmarks' visibility (the weakest landmark a joint is made of):
 >= TRACKED_VISIBILITY TRACKED, >= INFERRED_VISIBILITY INFERRED, else NOT_TRACKED; a joint whose depth
