@@ -30,9 +30,11 @@ from test_freenect import colour_image, fakenect_env, make_dump                 
 SHARED = REPO.parent / "shared" / "data"
 
 
-def tracker_times(rgb: np.ndarray, frames: int, static: bool) -> tuple[np.ndarray, float]:
-    """Per-frame seconds of PoseTracker.track (with a registered depth image), and the median seconds of
-    our part alone: the depth lifting and the kinect_v2 mapping on the last frame's landmarks."""
+def tracker_times(rgb: np.ndarray, frames: int, static: bool, bare=None) -> tuple[np.ndarray, float, np.ndarray]:
+    """Per-frame seconds of PoseTracker.track (with a registered depth image); the median seconds of our
+    part alone (the depth lifting and the kinect_v2 mapping on the last frame's landmarks); and, if `bare`
+    (a callable) is given, its seconds measured alternately with the tracker's frames, so that the
+    machine's load weighs on both alike."""
     from physkel.drivers import freenect
     from physkel.drivers.vision import skeleton
     from physkel.drivers.vision.tracker import PoseTracker
@@ -41,11 +43,15 @@ def tracker_times(rgb: np.ndarray, frames: int, static: bool) -> tuple[np.ndarra
     intr = np.array(freenect.KINECT_V1_RGB)
     depth = np.full(rgb.shape[:2], 3000, np.uint16)
     tracker.track(rgb, intr, depth)                     # graph start, numba load
-    total = []
+    total, alternate = [], []
     for _ in range(frames):
         t0 = time.perf_counter()
         tracker.track(rgb, intr, depth)
         total.append(time.perf_counter() - t0)
+        if bare is not None:
+            t0 = time.perf_counter()
+            bare()
+            alternate.append(time.perf_counter() - t0)
     ours, out = [], np.zeros((25, 3))
     for _ in range(200):
         t0 = time.perf_counter()
@@ -53,12 +59,13 @@ def tracker_times(rgb: np.ndarray, frames: int, static: bool) -> tuple[np.ndarra
         skeleton.to_kinect(tracker._cam, skeleton.MP_TO_KINECT, out)
         ours.append(time.perf_counter() - t0)
     tracker.close()
-    return np.array(total), float(np.median(ours))
+    return np.array(total), float(np.median(ours)), np.array(alternate)
 
 
-def bare_network(frames: int) -> float | None:
-    """Median seconds of one pass of the bundled landmark network alone (256x256 input) through
-    ai-edge-litert on one thread, if that is installed: the floor an own pre/post-processing could reach."""
+def bare_network():
+    """A callable running one pass of the bundled landmark network alone (256x256 input) through
+    ai-edge-litert on one thread, if that is installed (else None): the floor an own pre- and
+    post-processing around the same model could reach."""
     try:
         from ai_edge_litert.interpreter import Interpreter
     except ImportError:
@@ -70,13 +77,13 @@ def bare_network(frames: int) -> float | None:
     net.allocate_tensors()
     entry = net.get_input_details()[0]
     x = np.random.default_rng(0).random(entry["shape"], dtype=np.float32)
-    times = []
-    for _ in range(frames + 1):
-        t0 = time.perf_counter()
+
+    def run():
         net.set_tensor(entry["index"], x)
         net.invoke()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times[1:]))
+
+    run()
+    return run
 
 
 def latency(rgb: np.ndarray, seconds: float) -> np.ndarray:
@@ -115,19 +122,20 @@ def main() -> None:
     rgb = colour_image(SHARED)
     os.sched_setaffinity(0, {0})
     print(f"tracker on one core (CPU 0), 640x480, {args.frames} frames; load average {os.getloadavg()[0]:.1f}")
+    bare = bare_network()
     for static in (False, True):
-        total, ours = tracker_times(rgb, args.frames, static)
+        total, ours, alternate = tracker_times(rgb, args.frames, static, None if static else bare)
         print(f"  {'static (detector every frame), reference' if static else 'tracking mode':42s} "
               f"median {np.median(total) * 1e3:6.1f} ms  p90 {np.percentile(total, 90) * 1e3:6.1f} ms  "
               f"-> {1 / np.median(total):5.1f} fps; of which depth lifting + mapping {ours * 1e6:.0f} us")
         if not static:
             tracking = np.median(total)
+            print("  the landmark network alone (ai-edge-litert, 1 thread, alternating with the tracker): " +
+                  (f"median {np.median(alternate) * 1e3:.1f} ms -> tracking mode is "
+                   f"{tracking / np.median(alternate):.2f} x that" if bare else
+                   "ai-edge-litert not installed (pip install ai-edge-litert to measure it)"))
         else:
             print(f"  tracking / static: {tracking / np.median(total):.2f}")
-    bare = bare_network(args.frames)
-    print("  the landmark network alone (ai-edge-litert, 1 thread): " +
-          (f"median {bare * 1e3:.1f} ms -> tracking mode is {tracking / bare:.2f} x that" if bare else
-           "ai-edge-litert not installed (pip install ai-edge-litert to measure it)"))
     os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
     d = latency(rgb, args.seconds)
     print(f"capture -> subscriber (daemon on fakenect, 30 Hz colour + depth, {len(d)} frames): "
