@@ -21,9 +21,7 @@ from .layouts import Layout, get_layout
 from .model import Data, Model, body_model, measured_bone_lengths
 from .orientation import Orientation
 from .repair import direction_fill, hermite_fill, runs
-from .swaps import leg_pairs, unswap_recording
-
-SWAP_RATIO = 0.5      # legs are exchanged back when that fits the previous frame this much better
+from .swaps import hip_pair, leg_pairs, swap_recording
 
 
 @dataclass
@@ -103,7 +101,7 @@ def correct_track(track: Track, layout: Layout, settings: Settings, g: np.ndarra
     ok = usable(track)
     positions = track.positions.copy()
     swapped = np.zeros(ok.shape, dtype=np.bool_)
-    unswap_recording(positions, ok, leg_pairs(layout), SWAP_RATIO, swapped)
+    swap_recording(positions, ok, hip_pair(layout), leg_pairs(layout), swapped)
     ik = IK(model)
     Q, held = ik.solve(positions, ok)
     V, A = estimate(track.t, Q)
