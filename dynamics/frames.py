@@ -49,6 +49,14 @@ class Recording:
 
 # Per-joint state of a corrected skeleton (protocol v1).
 VALID, INFERRED_VALID, REPAIRED, HELD = 0, 1, 2, 3
+# Why a joint was repaired or held (protocol v1 `cause`, bit flags; 0: nothing wrong).
+CAUSE_TORQUE = 1      # its bone's torque left the detector's threshold
+CAUSE_ACCEL = 2       # its bone accelerated beyond what the motion so far makes plausible
+CAUSE_STRETCH = 4     # measured off its bone's length (bones do not stretch)
+CAUSE_SWAP = 8        # the sensor exchanged the legs
+CAUSE_MISSING = 16    # no usable measurement
+CAUSE_CARRIED = 32    # a joint above it failed: repaired with the sub-tree it belongs to
+CAUSE_OFFSET = 64     # off its rigid offset from the hand (joints outside the dynamic model)
 
 
 @dataclass(slots=True)
@@ -60,7 +68,10 @@ class CorrectedBody:
     re-processed exactly (None if unknown); `threshold` (J,) float32 N m, the online detector's torque
     threshold each joint was judged against in this frame, 0 where it was not judged (None if unknown:
     offline results); `orient` (J, 4) float32, the unit quaternion (x, y, z, w) of the bone ending at each
-    joint in the sensor frame, y along the bone (dynamics.orientation; None if unknown)."""
+    joint in the sensor frame, y along the bone (dynamics.orientation; None if unknown); `cause` (J,) uint8
+    CAUSE_* bits saying why a joint is REPAIRED or HELD (None if unknown). For joints outside the dynamic
+    model (hand tips, thumbs) `torque` is the constraint residual instead: metres between the measured
+    offset from the hand and the expected one."""
     id: int
     joints: np.ndarray
     raw: np.ndarray
@@ -69,6 +80,7 @@ class CorrectedBody:
     track: np.ndarray | None = None
     threshold: np.ndarray | None = None
     orient: np.ndarray | None = None
+    cause: np.ndarray | None = None
 
 
 @dataclass(slots=True)

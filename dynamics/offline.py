@@ -8,13 +8,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from physkel.dynamics.frames import (HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, REPAIRED, VALID, CorrectedBody,
-                            CorrectedFrame, Recording)
+from physkel.dynamics.frames import (CAUSE_ACCEL, CAUSE_CARRIED, CAUSE_MISSING, CAUSE_STRETCH, CAUSE_SWAP,
+                                    CAUSE_TORQUE, HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, REPAIRED, VALID,
+                                    CorrectedBody, CorrectedFrame, Recording)
 
 from . import gravity as grav
 from .api import forward_kinematics_batch, rnea_batch
 from .calibration import DEFAULT_MASS, estimated_height
 from .derivatives import estimate
+from .extremities import extremities_recording, extremity_plan
 from .detector import Detection, detect_offline, stretched, torque_norms
 from .ik import IK
 from .layouts import Layout, get_layout
@@ -57,6 +59,7 @@ class TrackResult:
     detection: Detection
     joints: np.ndarray          # (T, J, 3) corrected positions
     out_state: np.ndarray       # (T, J) protocol state
+    cause: np.ndarray           # (T, J) protocol cause bits
     intervals: list = field(default_factory=list)   # (joint, start, end) repaired runs, frame indices
     orient: np.ndarray | None = None                # (T, J, 4) bone orientations (dynamics.orientation)
 
@@ -88,15 +91,19 @@ def usable(track: Track) -> np.ndarray:
 
 def calibrate(layout: Layout, track: Track, settings: Settings) -> Model:
     """The body model of one track: bone lengths measured over its tracked frames."""
+    return _calibrate(layout, track, settings)[0]
+
+
+def _calibrate(layout: Layout, track: Track, settings: Settings) -> tuple[Model, np.ndarray]:
     tracked = usable(track) & (track.state != INFERRED)
     lengths = measured_bone_lengths(layout, track.positions, tracked)
     height = settings.height or estimated_height(layout, lengths)
     return body_model(layout, height, settings.mass or DEFAULT_MASS, sex=settings.sex,
-                      inertia=settings.inertia, bone_lengths=lengths)
+                      inertia=settings.inertia, bone_lengths=lengths), lengths
 
 
 def correct_track(track: Track, layout: Layout, settings: Settings, g: np.ndarray) -> TrackResult:
-    model = calibrate(layout, track, settings)
+    model, lengths = _calibrate(layout, track, settings)
     data = Data(model)
     ok = usable(track)
     positions = track.positions.copy()
@@ -107,7 +114,8 @@ def correct_track(track: Track, layout: Layout, settings: Settings, g: np.ndarra
     V, A = estimate(track.t, Q)
     TAU = rnea_batch(model, data, Q, V, A, g)
     N_raw = torque_norms(model, TAU)
-    det = detect_offline(model, TAU, A, ~held, settings.alpha, stretched(model, positions, ok))
+    stretch = stretched(model, positions, ok)
+    det = detect_offline(model, TAU, A, ~held, settings.alpha, stretch)
     modelled = np.array(layout.modelled)
     fill = det.repair | (held & modelled[None])
     joints = forward_kinematics_batch(model, data, Q)
@@ -123,15 +131,24 @@ def correct_track(track: Track, layout: Layout, settings: Settings, g: np.ndarra
     TAU[near] = rnea_batch(model, data, Q2[near], V2[near], A2[near], g)
     N = torque_norms(model, TAU)
     joints[changed] = forward_kinematics_batch(model, data, Q2[changed])
-    _carry_unmodelled(layout, positions, ok, joints)
     state = np.where(track.state == INFERRED, INFERRED_VALID, VALID).astype(np.uint8)
     state[fill | swapped] = REPAIRED
     held_left = held & ~_anchored(fill)
     state[held_left & modelled[None]] = HELD
-    state[~modelled[None] & ~ok] = HELD
+    cause = np.zeros(state.shape, np.uint8)
+    cause[det.repair] |= CAUSE_CARRIED
+    blamed = det.cause & modelled[None]
+    cause[blamed] = np.where(stretch[blamed], CAUSE_STRETCH, CAUSE_TORQUE | CAUSE_ACCEL)
+    cause[swapped] |= CAUSE_SWAP
+    cause[held & modelled[None]] |= CAUSE_MISSING
+    # hand tips and thumbs: constraints on the corrected hand (dynamics.extremities)
+    trusted = ok & ~fill & ~swapped
+    plan = extremity_plan(model, lengths)
+    extremities_recording(model.parent, model.axis, model.E_tree, model.r_tree, *plan, Q2, positions, ok,
+                          track.state, trusted, data.E, data.r, data.oR, data.op, joints, state, N, cause)
     intervals = [(int(k), int(s), int(e)) for k in np.flatnonzero(det.repair.any(axis=0))
                  for s, e in runs(det.repair[:, k])]
-    return TrackResult(track, model, Q, Q2, N_raw, N, det, joints, state, intervals,
+    return TrackResult(track, model, Q, Q2, N_raw, N, det, joints, state, cause, intervals,
                        Orientation(layout).batch(Q2, joints))
 
 
@@ -143,17 +160,6 @@ def _anchored(fill: np.ndarray) -> np.ndarray:
             if s > 0 and e < len(fill) - 1:
                 out[s:e + 1, k] = True
     return out
-
-
-def _carry_unmodelled(layout: Layout, raw: np.ndarray, ok: np.ndarray, joints: np.ndarray) -> None:
-    """Joints outside the model (hand tips, thumbs) keep their measured offset from their parent, held
-    over frames where it is missing (at the parent before it is first seen)."""
-    for k in np.flatnonzero(~np.array(layout.modelled)):
-        p = layout.parents[k]
-        seen = ok[:, k] & ok[:, p]
-        last = np.maximum.accumulate(np.where(seen, np.arange(len(seen)), -1))
-        offset = np.where((last >= 0)[:, None], (raw[:, k] - raw[:, p])[np.maximum(last, 0)], 0.0)
-        joints[:, k] = joints[:, p] + offset
 
 
 def correct_recording(rec: Recording, settings: Settings) -> tuple[list[CorrectedFrame], list[TrackResult], str]:
@@ -179,7 +185,7 @@ def correct_recording(rec: Recording, settings: Settings) -> tuple[list[Correcte
             raise RuntimeError(f"body {tr.id}: non-finite corrected output (a bug: please report it)")
         for n, i in enumerate(tr.frames):
             per_frame[i].append(CorrectedBody(tr.id, j32[n], raw32[n], res.out_state[n], tq32[n], tr.state[n],
-                                              orient=o32[n]))
+                                              orient=o32[n], cause=res.cause[n]))
     frames = [CorrectedFrame(seq=i, t=f.t, layout=rec.layout, sensor=rec.sensor, bodies=tuple(b))
               for i, (f, b) in enumerate(zip(rec.frames, per_frame))]
     return frames, results, how

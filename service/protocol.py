@@ -62,6 +62,8 @@ def encode_frame(frame: CorrectedFrame, tracks: Sequence[np.ndarray | None] | No
             body["orient"] = _blob(b.orient, "<f4", (n, 4), f"{where}.orient", finite=check, body_id=body_id)
             if check:
                 _check_unit(b.orient, f"{where}.orient")
+        if b.cause is not None:
+            body["cause"] = _blob(b.cause, "u1", (n,), f"{where}.cause")
         bodies.append(body)
     message = {"v": VERSION, "sensor": frame.sensor, "seq": int(frame.seq), "t": float(frame.t),
                "layout": frame.layout, "bodies": bodies}
@@ -98,7 +100,8 @@ def parse_frame(m: Any) -> tuple[CorrectedFrame, tuple[np.ndarray | None, ...]]:
             state=_array(b, "state", "u1", (n,), where, top=HELD),
             torque=_array(b, "torque", "<f4", (n,), where, finite=True),
             threshold=_array(b, "threshold", "<f4", (n,), where, finite=True) if "threshold" in b else None,
-            orient=_array(b, "orient", "<f4", (n, 4), where, finite=True) if "orient" in b else None))
+            orient=_array(b, "orient", "<f4", (n, 4), where, finite=True) if "orient" in b else None,
+            cause=_array(b, "cause", "u1", (n,), where) if "cause" in b else None))
         tracks.append(_array(b, "track", "u1", (n,), where, top=TRACKED) if "track" in b else None)
     frame = CorrectedFrame(seq=_field(m, "seq", int), t=t, layout=layout, sensor=_field(m, "sensor", str),
                            bodies=tuple(bodies))

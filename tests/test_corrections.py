@@ -53,3 +53,37 @@ def test_a_leg_swap_is_undone_while_it_lasts_and_not_after(mode, start):
     assert err[judged].max() < 0.03, np.round(err, 3)
     assert (S[swapped & judged, FOOT_LEFT] == REPAIRED).all()
     assert (S[~swapped & judged, FOOT_LEFT] == REPAIRED).sum() <= 2
+
+
+WALK_07_03 = SHARED_DATA / "mocap/cmu/cmu_daz_jaanga/07_03.bvh"
+TIPS = [KINECT_V2.index(n) for n in ("HandTipLeft", "ThumbLeft", "HandTipRight", "ThumbRight")]
+
+
+@pytest.mark.parametrize("mode", ["offline"])
+def test_hand_tip_and_thumb_spikes_are_flagged_and_repaired(mode):
+    """CMU 07_03 (a walk): a 25 cm hand-tip spike and a 15 cm thumb spike, 2 frames each, and a spiked
+    hand (whose tip and thumb must follow the repaired hand, not the measured one)."""
+    if not WALK_07_03.exists():
+        pytest.skip(f"{WALK_07_03} not present")
+    rec = read_recording(WALK_07_03)
+    truth = np.stack([f.bodies[0].positions for f in rec.frames]).copy()
+    hand, tip, thumb = KINECT_V2.index("HandRight"), KINECT_V2.index("HandTipLeft"), KINECT_V2.index("ThumbRight")
+    spikes = {tip: ((50, 51), [0.0, 0.2, 0.15]), thumb: ((70, 71), [0.1, -0.1, 0.05]), hand: ((85, 86), [0.0, 0.3, 0.1])}
+    for k, (frames, d) in spikes.items():
+        for i in frames:
+            rec.frames[i].bodies[0].positions[k] += d
+    frames = (Pipeline(OnlineSettings(), rec.layout).run(rec) if mode == "online"
+              else correct_recording(rec, Settings())[0])
+    J, S = _outputs(frames)
+    C = np.stack([f.bodies[0].cause for f in frames])
+    err = np.linalg.norm(J - truth, axis=2)
+    for k in (tip, thumb):
+        i = list(spikes[k][0])
+        assert (S[i, k] == REPAIRED).all() and (C[i, k] & 64).all()
+        assert err[i, k].max() < 0.03, err[i, k]
+    i = list(spikes[hand][0])
+    for k in (KINECT_V2.index("HandTipRight"), thumb):
+        assert err[i, k].max() < 0.06, err[i, k]
+    clean = np.r_[20:45, 100:len(truth)]
+    assert np.median(err[clean][:, TIPS]) < 0.005
+    assert (S[clean][:, TIPS] == REPAIRED).mean() < 0.01
