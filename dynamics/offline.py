@@ -144,8 +144,7 @@ def correct_track(track: Track, layout: Layout, settings: Settings, g: np.ndarra
     # hand tips and thumbs: constraints on the corrected hand (dynamics.extremities)
     trusted = ok & ~fill & ~swapped
     plan = extremity_plan(model, lengths)
-    extremities_recording(model.parent, model.axis, model.E_tree, model.r_tree, *plan, Q2, positions, ok,
-                          track.state, trusted, data.E, data.r, data.oR, data.op, joints, state, N, cause)
+    extremities_recording(*plan, positions, ok, track.state, trusted, joints, state, N, cause)
     intervals = [(int(k), int(s), int(e)) for k in np.flatnonzero(det.repair.any(axis=0))
                  for s, e in runs(det.repair[:, k])]
     return TrackResult(track, model, Q, Q2, N_raw, N, det, joints, state, cause, intervals,
