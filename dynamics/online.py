@@ -8,20 +8,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .frames import (HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, TRACKED, VALID, Body, CorrectedBody, CorrectedFrame,
-                     Frame, Recording)
+from .frames import (CAUSE_MISSING, HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, TRACKED, VALID, Body, CorrectedBody,
+                     CorrectedFrame, Frame, Recording)
 
 from . import gravity as grav
 from . import kernels
 from . import online_step as K
 from .detector import depth, subtree_mask
+from .extremities import extremity_plan
 from .ik import plan
 from .layouts import Layout, get_layout
 from .model import Data, body_model, measured_bone_lengths
 from .online_state import BodyKernel, allocate
 from .orientation import Orientation
 from .calibration import DEFAULT_MASS, estimated_height
-from .swaps import leg_pairs
+from .swaps import hip_pair, leg_pairs
 
 log = logging.getLogger("physkel.pipeline")
 
@@ -45,7 +46,6 @@ class OnlineSettings:
     accept_rate: float = 0.5      # m/s: ... plus this much per second simulated
     ok_frames: int = 1            # valid frames in a row before the measurement is trusted again
     v_max: float = 10.0           # rad/s: velocity bound of a simulated joint
-    swap_ratio: float = 0.5       # legs are un-swapped when swapped fits the last pose this much better
     max_gap: float = 0.5          # s: a longer gap restarts a body's motion state
     teleport: float = 1.0         # m: so does a root jump this large in one frame
     range_margin: float = 0.2     # rad: a simulated joint stays within the range seen so far, plus this
@@ -62,7 +62,7 @@ class OnlineSettings:
         v[K.C_ALPHA], v[K.C_WINDOW], v[K.C_MIN_WINDOW] = self.alpha, self.window, self.min_window
         v[K.C_DAMPING], v[K.C_TORQUE_DECAY], v[K.C_HORIZON] = self.damping, self.torque_decay, self.horizon
         v[K.C_BLEND], v[K.C_ACCEPT], v[K.C_ACCEPT_RATE] = self.blend, self.accept, self.accept_rate
-        v[K.C_OK_FRAMES], v[K.C_V_MAX], v[K.C_SWAP_RATIO] = self.ok_frames, self.v_max, self.swap_ratio
+        v[K.C_OK_FRAMES], v[K.C_V_MAX] = self.ok_frames, self.v_max
         v[K.C_MAX_GAP], v[K.C_TELEPORT], v[K.C_RANGE_MARGIN] = self.max_gap, self.teleport, self.range_margin
         v[K.C_STRETCH] = self.stretch
         return v
@@ -107,25 +107,22 @@ class BodyState:
         J = lay.n_joints
         p = plan(model)
         modelled = np.array(lay.modelled)
-        offsets = np.zeros((J, 3))
-        for k in np.flatnonzero(~modelled):   # unmodelled joints start at their measured offset
-            par = lay.parents[k]
-            seen = np.isfinite(P[:, k]).all(axis=1) & np.isfinite(P[:, par]).all(axis=1)
-            if seen.any():
-                offsets[k] = np.median(P[seen, k] - P[seen, par], axis=0)
         swap_pairs = leg_pairs(lay)
+        ext_joint, ext_anchor, ext_hand, ext_length = extremity_plan(model, lengths)
         sizes = dict(J=J, nq=model.nq, nv=model.nv, nb=model.nb, bones=len(p.bone_joint), pelvis=len(p.pelvis),
-                     pairs=len(swap_pairs), window=WINDOW_CAPACITY, cfg=K.N_CFG)
+                     pairs=len(swap_pairs), ext=len(ext_joint), window=WINDOW_CAPACITY, cfg=K.N_CFG)
         self.kernel, arrays = allocate(
             sizes, parent=model.parent, axis=model.axis, E_tree=model.E_tree, r_tree=model.r_tree, I=model.I,
             joint_body=model.joint_body, joint_offset=model.joint_offset, bone_joint=p.bone_joint,
             bone_parent=p.bone_parent, parent_frame=p.parent_frame, a1=p.a1, a2=p.a2, d0=p.d0, pelvis=p.pelvis,
             lparent=np.array(lay.parents, dtype=np.int64), subtree=subtree_mask(lay), depth=depth(lay),
-            modelled=modelled, swap_pairs=swap_pairs, cfg=s.vector(), g=np.asarray(gravity, dtype=np.float64),
-            floor=self._floors(model, Data(model)), q_sim=model.neutral(), q_out=model.neutral(), offsets=offsets)
+            modelled=modelled, swap_pairs=swap_pairs, hips=hip_pair(lay), ext_joint=ext_joint,
+            ext_anchor=ext_anchor, ext_hand=ext_hand, ext_length=ext_length, cfg=s.vector(),
+            g=np.asarray(gravity, dtype=np.float64), floor=self._floors(model, Data(model)), q_sim=model.neutral(),
+            q_out=model.neutral())
         self.joints, self.out_state, self.out_torque, self.q_out = (arrays["joints_out"], arrays["state_out"],
                                                                     arrays["torque_out"], arrays["q_out"])
-        self.threshold = arrays["threshold_out"]
+        self.threshold, self.cause = arrays["threshold_out"], arrays["cause_out"]
 
     def _floors(self, model, data) -> np.ndarray:
         """Lowest thresholds (2J,): torque, torque_floor times the static load of each bone (g times the
@@ -148,15 +145,17 @@ class BodyState:
         floors[J + lay.root] = self.settings.accel_floor / 3.0
         return floors
 
-    def _passthrough(self, P: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _passthrough(self, P: np.ndarray, S: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """While calibrating: the measurement, with missing joints held where they were last seen."""
         good = usable(P, S)
         self.last_good[good] = P[good]
         state = np.where(good, np.where(S == INFERRED, INFERRED_VALID, VALID), HELD).astype(np.uint8)
-        return self.last_good.copy(), state, np.zeros(len(P))
+        return self.last_good.copy(), state, np.zeros(len(P)), np.where(good, 0, CAUSE_MISSING).astype(np.uint8)
 
     def step(self, t: float, body: Body, sensor_gravity: np.ndarray | None = None
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(joints, states, torques, causes) of this body at time t (arrays reused by the next call)."""
         J = self.layout.n_joints
         P, S = body.positions, body.state
         if not (type(P) is np.ndarray and P.dtype == np.float64 and P.shape == (J, 3) and P.flags.c_contiguous):
@@ -171,12 +170,12 @@ class BodyState:
                 self.calib_S.append(np.where(good, S, NOT_TRACKED).astype(np.uint8))
             if len(self.calib_P) >= self.settings.calibration:
                 self._build(sensor_gravity)
-            joints, state, torque = self._passthrough(P, S)
+            joints, state, torque, cause = self._passthrough(P, S)
             self.orientation.measured(P, usable(P, S), joints)
-            return joints, state, torque
+            return joints, state, torque, cause
         K.step(self.kernel, P, S, float(t))
         self.orientation.pose(self.q_out, self.joints)
-        return self.joints, self.out_state, self.out_torque
+        return self.joints, self.out_state, self.out_torque, self.cause
 
 
 class Pipeline:
@@ -199,15 +198,15 @@ class Pipeline:
             if state is None:
                 state = self.bodies[body.id] = BodyState(self.layout, body.id, self.settings)
             try:
-                joints, st, torque = state.step(frame.t, body, self.sensor_gravity)
+                joints, st, torque, cause = state.step(frame.t, body, self.sensor_gravity)
             except Exception:     # noqa: BLE001 - the sensor loop must go on; the body starts over
                 log.exception("body %s: step failed at t=%.3f; restarting its state", body.id, frame.t)
                 state = self.bodies[body.id] = BodyState(self.layout, body.id, self.settings)
-                joints, st, torque = state.step(frame.t, body, self.sensor_gravity)
+                joints, st, torque, cause = state.step(frame.t, body, self.sensor_gravity)
             out.append(CorrectedBody(body.id, joints.astype(np.float32), np.asarray(body.positions, np.float32),
                                      st.copy(), torque.astype(np.float32), np.asarray(body.state, np.uint8),
                                      threshold=state.threshold.astype(np.float32),
-                                     orient=state.orientation.out.astype(np.float32)))
+                                     orient=state.orientation.out.astype(np.float32), cause=cause.copy()))
         for bid in [b for b, s in self.bodies.items() if frame.t - s.last_seen > self.settings.forget]:
             del self.bodies[bid]
         result = CorrectedFrame(self.seq, frame.t, self.layout.name, self.sensor, tuple(out))

@@ -4,7 +4,8 @@ body's sizes, dtype) from which the numba StructRef type, the allocation and the
 
 The sizes: J layout joints, nq/nv configuration/velocity dimensions, nb bodies of the model, `bones`
 modelled bones (two bodies each), `pelvis` joints fixing the root's frame, `pairs` left/right leg joint
-pairs, `window` the capacity of a rolling window, `cfg` the settings vector.
+pairs, `ext` joints outside the dynamic model (hand tips, thumbs), `window` the capacity of a rolling
+window, `cfg` the settings vector.
 """
 from __future__ import annotations
 
@@ -55,7 +56,13 @@ FIELDS = (
     Field("subtree", ("J", "J"), B1, GIVEN, "subtree[j, k]: k is j or below it"),
     Field("depth", ("J",), I8, GIVEN, "joints from the root"),
     Field("modelled", ("J",), B1, GIVEN, "the joint ends a modelled bone (or is the root)"),
-    Field("swap_pairs", ("pairs", 2), I8, GIVEN, "left/right leg joint pairs"),
+    Field("swap_pairs", ("pairs", 2), I8, GIVEN, "left/right leg joint pairs, knees first"),
+    Field("hips", (2,), I8, GIVEN, "left and right hip joints (dynamics.swaps)"),
+    # joints outside the dynamic model, constrained to the hand (dynamics.extremities)
+    Field("ext_joint", ("ext",), I8, GIVEN, "the joint"),
+    Field("ext_anchor", ("ext",), I8, GIVEN, "its layout parent"),
+    Field("ext_hand", ("ext",), I8, GIVEN, "the hand it belongs to"),
+    Field("ext_length", ("ext",), F8, GIVEN, "its calibrated distance from the anchor (NaN: unknown)"),
     # settings
     Field("cfg", ("cfg",), F8, GIVEN, "settings vector, indices C_* of online_step"),
     Field("g", (3,), F8, GIVEN, "gravity in the sensor frame"),
@@ -78,6 +85,16 @@ FIELDS = (
     Field("win_head", ("J",), I8, STATE, "next slot"),
     Field("win_count", ("J",), I8, STATE, "entries"),
     Field("win_sums", ("J", 4), F8, STATE, "sum n, sum n^2, sum a, sum a^2"),
+    # leg swaps: the previous frame as measured and the two hypotheses' scores (dynamics.swaps)
+    Field("swap_prev", ("J", 3), F8, STATE, "previous frame's input, as measured"),
+    Field("swap_prev_ok", ("J",), B1, STATE, "its usable joints"),
+    Field("swap_D", (2,), F8, STATE, "best sequence scores ending as measured / exchanged"),
+    # the extremities' constraint state (dynamics.extremities)
+    Field("ext_ref", ("ext", 3), F8, STATE, "expected offset from the anchor"),
+    Field("ext_have", ("ext",), B1, STATE, "an expected offset exists"),
+    Field("ext_spread", ("ext",), F8, STATE, "running mean residual"),
+    Field("ext_stable", ("ext",), I8, STATE, "frames the rejected offset has stayed put"),
+    Field("ext_last", ("ext", 3), F8, STATE, "the last rejected offset"),
     # the repair state machine and its simulation
     Field("mode", ("J",), I8, STATE, "FOLLOW / SIM / BLEND per joint"),
     Field("sim_t0", ("J",), F8, STATE, "when the joint's simulation started"),
@@ -94,10 +111,11 @@ FIELDS = (
     Field("q_out", ("nq",), F8, STATE, "published configuration"),
     Field("joints_out", ("J", 3), F8, STATE, "published joint positions"),
     Field("prev_joints", ("J", 3), F8, STATE, "the previous frame's published joints"),
-    Field("offsets", ("J", 3), F8, STATE, "last measured offset of each unmodelled joint from its parent"),
     Field("state_out", ("J",), U1, STATE, "published joint states (dynamics.frames VALID ... HELD)"),
-    Field("torque_out", ("J",), F8, STATE, "published torque norms"),
+    Field("torque_out", ("J",), F8, STATE, "published torque norms (extremities: constraint residuals, m)"),
     Field("threshold_out", ("J",), F8, STATE, "torque threshold each joint was judged against (0: not judged)"),
+    Field("cause_out", ("J",), U1, STATE, "published cause bits (dynamics.frames CAUSE_*)"),
+    Field("why", ("J",), U1, STATE, "cause bits of each joint's current repair"),
     Field("counters", (2,), I8, STATE, "frames in the history, frames processed"),
     # kernel scratch (dynamics.kernels, dynamics.ik)
     Field("E", ("nb", 3, 3), F8, SCRATCH, "Xup rotations"),
@@ -127,6 +145,8 @@ FIELDS = (
     Field("anom", ("J",), B1, SCRATCH, "acceleration over its threshold"),
     Field("cause", ("J",), B1, SCRATCH, "blamed for a flag"),
     Field("rep", ("J",), B1, SCRATCH, "to be repaired"),
+    Field("stretched", ("J",), B1, SCRATCH, "measured off its bone's length"),
+    Field("trusted", ("J",), B1, SCRATCH, "the published joint follows its measurement"),
     Field("swp", ("J",), B1, SCRATCH, "leg un-swapped this frame"),
     Field("no_use", ("J",), B1, SCRATCH, "all False: IK takes no directions"),
     Field("norms", ("4J",), F8, SCRATCH, "torque, acceleration norms; both as the window takes them"),

@@ -14,11 +14,13 @@ import numpy as np
 from numba import njit
 
 from .derivatives import MIN_STEP, _frame, _slopes
-from .frames import HELD, INFERRED, INFERRED_VALID, REPAIRED, VALID
+from .extremities import extremity_step
+from .frames import (CAUSE_ACCEL, CAUSE_CARRIED, CAUSE_MISSING, CAUSE_STRETCH, CAUSE_SWAP, CAUSE_TORQUE, HELD,
+                     INFERRED, INFERRED_VALID, REPAIRED, VALID)
 from .ik import ik_frame
 from .kernels import aba_hybrid, forward_kinematics, rnea
 from .numba_cache import configure
-from .swaps import unswap
+from .swaps import swap_step
 
 configure()
 
@@ -26,8 +28,9 @@ FOLLOW, SIM, BLEND = 0, 1, 2                # repair mode of a joint
 STEPPED, DUPLICATE, RESTARTED = 0, 1, 2     # what `step` did with a frame
 # indices into the float settings vector `cfg`
 C_ALPHA, C_WINDOW, C_MIN_WINDOW, C_DAMPING, C_TORQUE_DECAY, C_HORIZON, C_BLEND, C_ACCEPT, C_ACCEPT_RATE, \
-    C_OK_FRAMES, C_V_MAX, C_SWAP_RATIO, C_MAX_GAP, C_TELEPORT, C_RANGE_MARGIN, C_STRETCH = range(16)
-N_CFG = 16
+    C_OK_FRAMES, C_V_MAX, C_MAX_GAP, C_TELEPORT, C_RANGE_MARGIN, C_STRETCH = range(15)
+N_CFG = 15
+WINSOR = 2.5            # the windows take each norm clipped at mean + WINSOR std (Huber): glitches cannot inflate them
 STRETCH_MIN = 0.05      # m: bone length changes below this are sensor noise, whatever the bone
 SANE_RANGE = 50.0       # m: coordinates beyond this are garbage, treated as missing
 MAX_ROOT_SPEED = 10.0   # m/s: a root moving faster than this between frames is a different body (restart)
@@ -123,25 +126,27 @@ def restart(s, t):
     jump = np.sqrt(jump)
     if dt > cfg[C_MAX_GAP] or jump > cfg[C_TELEPORT] or jump > MAX_ROOT_SPEED * dt or not np.isfinite(dt):
         counters[0] = 0
-        mode = s.mode
+        mode, swap_prev_ok = s.mode, s.swap_prev_ok
         for k in range(mode.shape[0]):
             mode[k] = FOLLOW
+            swap_prev_ok[k] = False
+        s.swap_D[:] = 0.0
         return RESTARTED
     return STEPPED
 
 
 @njit(cache=True)
 def measure(s, t):
-    """The measured configuration s.q_m: legs un-swapped if they fit the last published pose far better
-    exchanged, then IK continuing the previous measured solution, appended to the three-frame history.
-    Returns whether the history is full (the frame can be judged)."""
+    """The measured configuration s.q_m: legs exchanged back where the sensor swapped them (the assignment
+    consistent with the legs' motion and the knees' sides, dynamics.swaps), then IK continuing the previous
+    measured solution, appended to the three-frame history. Returns whether the history is full (the
+    frame can be judged)."""
     counters, hist_t, hist_q, q_m, swp = s.counters, s.hist_t, s.hist_q, s.q_m, s.swp
     P, ok = s.P, s.ok
     n_hist = counters[0]
     for k in range(swp.shape[0]):
         swp[k] = False
-    if counters[1] > 0 and n_hist > 0:
-        unswap(P, ok, s.prev_joints, s.swap_pairs, s.cfg[C_SWAP_RATIO], swp)
+    swap_step(P, ok, s.hips, s.swap_pairs, s.swap_prev, s.swap_prev_ok, s.swap_D, swp)
     q_out = s.q_out
     q_prev = hist_q[n_hist - 1] if n_hist > 0 else q_out
     ik_frame(s.bone_joint, s.bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.pelvis, s.joint_offset, P, ok, P,
@@ -184,7 +189,7 @@ def detect(s, judged):
     s.threshold_out (0 where not judged). Returns whether anything was flagged."""
     tau, a_m, norm_n = s.tau, s.a_m, s.norms
     bone_joint, bone_parent, modelled, held = s.bone_joint, s.bone_parent, s.modelled, s.held
-    anom, cause, rep, flag = s.anom, s.cause, s.rep, s.flag
+    anom, cause, rep, flag, stretched = s.anom, s.cause, s.rep, s.flag, s.stretched
     win_sums, win_count, floor, cfg = s.win_sums, s.win_count, s.floor, s.cfg
     J = modelled.shape[0]
     nbones = bone_joint.shape[0]
@@ -195,6 +200,7 @@ def detect(s, judged):
         cause[k] = False
         rep[k] = False
         flag[k] = False
+        stretched[k] = False
     for n in range(nbones):
         k = bone_joint[n]
         norm_n[k] = np.sqrt(tau[6 + 2 * n] ** 2 + tau[7 + 2 * n] ** 2)
@@ -230,6 +236,7 @@ def detect(s, judged):
             measured = np.sqrt((P[k, 0] - P[p, 0]) ** 2 + (P[k, 1] - P[p, 1]) ** 2 + (P[k, 2] - P[p, 2]) ** 2)
             if abs(measured - length) > max(stretch * length, STRETCH_MIN):
                 cause[k] = True
+                stretched[k] = True
     any_flag = False
     for k in range(J):
         any_flag = any_flag or flag[k] or cause[k]
@@ -475,34 +482,44 @@ def blend(s, t):
 
 @njit(cache=True)
 def publish(s, trk):
-    """Published joints (forward kinematics of s.q_out; an unmodelled joint at its last measured offset
-    from its parent), states (REPAIRED where simulated, blended or un-swapped; HELD where an unmodelled
-    joint has no data) and torque norms."""
-    modelled, mode, swp, lparent, ok, P = s.modelled, s.mode, s.swp, s.lparent, s.ok, s.P
-    joints_out, offsets, state_out, torque_out, norm_n = s.joints_out, s.offsets, s.state_out, s.torque_out, \
+    """Published joints (forward kinematics of s.q_out), states (REPAIRED where simulated, blended or
+    un-swapped), torque norms and causes (why each joint's current repair began: CAUSE_* bits); then the
+    joints outside the model, constrained to the published hands (dynamics.extremities)."""
+    modelled, mode, swp, ok, rep, cause = s.modelled, s.mode, s.swp, s.ok, s.rep, s.cause
+    held, stretched, why, trusted = s.held, s.stretched, s.why, s.trusted
+    joints_out, state_out, torque_out, cause_out, norm_n = s.joints_out, s.state_out, s.torque_out, s.cause_out, \
         s.norms
     root = s.pelvis[0]
     forward_kinematics(s.parent, s.axis, s.E_tree, s.r_tree, s.joint_body, s.joint_offset, s.q_out, s.E, s.r, s.oR,
                        s.op, joints_out)
     for k in range(modelled.shape[0]):
-        if modelled[k]:
-            if mode[k] != FOLLOW or swp[k]:
-                state_out[k] = REPAIRED
+        trusted[k] = False
+        if not modelled[k]:
+            continue
+        if rep[k]:
+            if not cause[k]:
+                why[k] = CAUSE_CARRIED
+            elif held[k]:
+                why[k] = CAUSE_MISSING
+            elif stretched[k]:
+                why[k] = CAUSE_STRETCH
             else:
-                state_out[k] = INFERRED_VALID if trk[k] == INFERRED else VALID
-            if mode[k] == FOLLOW or k == root:
-                torque_out[k] = norm_n[k]
+                why[k] = CAUSE_TORQUE | CAUSE_ACCEL
+        elif mode[k] == FOLLOW:
+            why[k] = 0
+        elif why[k] == 0:
+            why[k] = CAUSE_CARRIED          # simulated with the sub-tree of a joint above it
+        if mode[k] != FOLLOW or swp[k]:
+            state_out[k] = REPAIRED
+            cause_out[k] = why[k] | (CAUSE_SWAP if swp[k] else 0)
         else:
-            p = lparent[k]
-            if ok[k] and ok[p]:
-                for j in range(3):
-                    offsets[k, j] = P[k, j] - P[p, j]
-                state_out[k] = INFERRED_VALID if trk[k] == INFERRED else VALID
-            else:
-                state_out[k] = HELD
-            for j in range(3):
-                joints_out[k, j] = joints_out[p, j] + offsets[k, j]
-            torque_out[k] = 0.0
+            state_out[k] = INFERRED_VALID if trk[k] == INFERRED else VALID
+            cause_out[k] = 0
+            trusted[k] = ok[k]
+        if mode[k] == FOLLOW or k == root:
+            torque_out[k] = norm_n[k]
+    extremity_step(s.ext_joint, s.ext_anchor, s.ext_hand, s.ext_length, s.P, ok, trk, trusted, joints_out, s.ext_ref,
+                   s.ext_have, s.ext_spread, s.ext_stable, s.ext_last, state_out, torque_out, cause_out)
     prev_joints = s.prev_joints
     for k in range(modelled.shape[0]):
         for j in range(3):

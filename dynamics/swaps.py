@@ -137,20 +137,3 @@ def hip_pair(layout) -> np.ndarray:
     return np.array([next(k for k, n in enumerate(layout.names) if "Hip" in n and side in n)
                      for side in ("Left", "Right")], dtype=np.int64)
 
-
-MIN_MISFIT = 0.01   # m^2 per leg joint pair: below this the measured assignment fits well enough
-
-
-@njit(cache=True)
-def unswap(P, ok, prev, pairs, ratio, swapped):
-    """The previous rule, kept until the online step moves to `swap_step`: exchange the legs when that
-    fits `prev` below `ratio` times the measured assignment."""
-    same, exchanged = _costs(P, ok, prev, ok, pairs)
-    n = 0
-    for m in range(pairs.shape[0]):
-        if ok[pairs[m, 0]] and ok[pairs[m, 1]]:
-            n += 1
-    if n == 0 or exchanged >= ratio * same or same <= n * MIN_MISFIT:
-        return False
-    _exchange(P, ok, pairs, swapped)
-    return True

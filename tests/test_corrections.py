@@ -28,7 +28,7 @@ def _outputs(frames):
     return np.stack([f.bodies[0].joints for f in frames]), np.stack([f.bodies[0].state for f in frames])
 
 
-@pytest.mark.parametrize("mode", ["offline"])
+@pytest.mark.parametrize("mode", ["online", "offline"])
 @pytest.mark.parametrize("start", [8, 30])
 def test_a_leg_swap_is_undone_while_it_lasts_and_not_after(mode, start):
     """CMU 08_08 (a walk, 70 frames) with the legs exchanged for 13 frames; at frame 8 the feet pass each
@@ -59,7 +59,7 @@ WALK_07_03 = SHARED_DATA / "mocap/cmu/cmu_daz_jaanga/07_03.bvh"
 TIPS = [KINECT_V2.index(n) for n in ("HandTipLeft", "ThumbLeft", "HandTipRight", "ThumbRight")]
 
 
-@pytest.mark.parametrize("mode", ["offline"])
+@pytest.mark.parametrize("mode", ["online", "offline"])
 def test_hand_tip_and_thumb_spikes_are_flagged_and_repaired(mode):
     """CMU 07_03 (a walk): a 25 cm hand-tip spike and a 15 cm thumb spike, 2 frames each, and a spiked
     hand (whose tip and thumb must follow the repaired hand, not the measured one)."""
