@@ -35,7 +35,7 @@ class OnlineSettings:
     alpha: float = 5.0            # valid while |tau| < mean + alpha * std of the rolling window
     window: float = 2.0           # s of recent valid frames in the window
     min_window: int = 15          # valid frames in the window before a joint is judged
-    calibration: int = 15         # frames of a new body used to measure its bone lengths
+    calibration: int = 8          # frames of a new body used to measure its bone lengths
     damping: float = 0.05         # s: velocity decay time of a simulated limb
     torque_decay: float = 0.01    # s: the last valid torques' excess over holding decays this fast
     torque_floor: float = 2.0     # thresholds never below this many times the joint's static load ...

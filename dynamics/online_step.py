@@ -30,7 +30,6 @@ STEPPED, DUPLICATE, RESTARTED = 0, 1, 2     # what `step` did with a frame
 C_ALPHA, C_WINDOW, C_MIN_WINDOW, C_DAMPING, C_TORQUE_DECAY, C_HORIZON, C_BLEND, C_ACCEPT, C_ACCEPT_RATE, \
     C_OK_FRAMES, C_V_MAX, C_MAX_GAP, C_TELEPORT, C_RANGE_MARGIN, C_STRETCH = range(15)
 N_CFG = 15
-WINSOR = 2.5            # the windows take each norm clipped at mean + WINSOR std (Huber): glitches cannot inflate them
 STRETCH_MIN = 0.05      # m: bone length changes below this are sensor noise, whatever the bone
 SANE_RANGE = 50.0       # m: coordinates beyond this are garbage, treated as missing
 MAX_ROOT_SPEED = 10.0   # m/s: a root moving faster than this between frames is a different body (restart)
