@@ -95,6 +95,8 @@ FIELDS = (
     Field("ext_spread", ("ext",), F8, STATE, "running mean residual"),
     Field("ext_stable", ("ext",), I8, STATE, "frames the rejected offset has stayed put"),
     Field("ext_last", ("ext", 3), F8, STATE, "the last rejected offset"),
+    Field("point_run", ("J",), I8, STATE, "frames in a row the joint has been blamed while it had data"),
+    Field("point_t0", ("J",), F8, STATE, "when that run began"),
     # the repair state machine and its simulation
     Field("mode", ("J",), I8, STATE, "FOLLOW / SIM / BLEND per joint"),
     Field("sim_t0", ("J",), F8, STATE, "when the joint's simulation started"),
@@ -146,6 +148,7 @@ FIELDS = (
     Field("cause", ("J",), B1, SCRATCH, "blamed for a flag"),
     Field("rep", ("J",), B1, SCRATCH, "to be repaired"),
     Field("stretched", ("J",), B1, SCRATCH, "measured off its bone's length"),
+    Field("pointed", ("J",), B1, SCRATCH, "its measurement is dropped this frame (a point repair)"),
     Field("trusted", ("J",), B1, SCRATCH, "the published joint follows its measurement"),
     Field("swp", ("J",), B1, SCRATCH, "leg un-swapped this frame"),
     Field("no_use", ("J",), B1, SCRATCH, "all False: IK takes no directions"),

@@ -30,6 +30,7 @@ STEPPED, DUPLICATE, RESTARTED = 0, 1, 2     # what `step` did with a frame
 C_ALPHA, C_WINDOW, C_MIN_WINDOW, C_DAMPING, C_TORQUE_DECAY, C_HORIZON, C_BLEND, C_ACCEPT, C_ACCEPT_RATE, \
     C_OK_FRAMES, C_V_MAX, C_MAX_GAP, C_TELEPORT, C_RANGE_MARGIN, C_STRETCH = range(15)
 N_CFG = 15
+POINT_FRAMES = 3        # a joint is held against its measurement for at most this many frames in a row
 STRETCH_MIN = 0.05      # m: bone length changes below this are sensor noise, whatever the bone
 SANE_RANGE = 50.0       # m: coordinates beyond this are garbage, treated as missing
 MAX_ROOT_SPEED = 10.0   # m/s: a root moving faster than this between frames is a different body (restart)
@@ -81,7 +82,9 @@ def step(s, P_in, trk, t):
     judged = measure(s, t)
     measured_torques(s, judged)
     if detect(s, judged):
-        attribute(s)
+        attribute(s, t)
+        if point_repair(s):
+            measured_torques(s, judged)
     learn(s, t, judged)
     advance_modes(s, t)
     simulate(s, t, judged)
@@ -200,6 +203,7 @@ def detect(s, judged):
         rep[k] = False
         flag[k] = False
         stretched[k] = False
+        s.pointed[k] = False
     for n in range(nbones):
         k = bone_joint[n]
         norm_n[k] = np.sqrt(tau[6 + 2 * n] ** 2 + tau[7 + 2 * n] ** 2)
@@ -243,7 +247,7 @@ def detect(s, judged):
 
 
 @njit(cache=True)
-def attribute(s):
+def attribute(s, t):
     """Blame each flag on the nearest anomalously accelerating bones of its sub-tree, climb while the
     bone above accelerates anomalously too, and mark the blamed sub-trees for repair in s.rep (the
     offline detector's rule, dynamics.detector, one frame at a time). Online, a torque flag that no
@@ -273,11 +277,64 @@ def attribute(s):
                 moved = True
         if not moved:
             break
+    held, pointed, point_run, point_t0, stretched = s.held, s.pointed, s.point_run, s.point_t0, s.stretched
     for j in range(J):
-        if cause[j]:
+        if cause[j] and held[j]:
             for k in range(J):
                 if subtree[j, k]:
                     rep[k] = True
+        elif cause[j]:
+            if point_run[j] == 0:
+                point_t0[j] = t
+            point_run[j] += 1
+            if stretched[j]:        # bones do not stretch: held while it lasts, up to the horizon
+                pointed[j] = t - point_t0[j] <= s.cfg[C_HORIZON]
+            else:
+                # a jump lasts a few frames; blame by acceleration that goes on is the measurement moving
+                # on (a limb coming back from an occlusion): it is taken again, not held against
+                pointed[j] = point_run[j] <= POINT_FRAMES
+
+
+@njit(cache=True)
+def point_repair(s):
+    """A joint blamed while it had data (a glitch: it jumped, or stretched its bone) is dropped from the
+    measurement and IK solved again: its bone keeps its angles relative to its parent, and the bones
+    below it follow their own measurements from where it is held, unless they would stretch from there
+    (then they are dropped too, and so on down). The frame's history entry is replaced, so the glitch
+    never reaches the derivatives of the frames after it. Returns whether anything was dropped."""
+    pointed, ok, held = s.pointed, s.ok, s.held
+    J = ok.shape[0]
+    any_pointed = False
+    for k in range(J):
+        if pointed[k]:
+            ok[k] = False
+            any_pointed = True
+    if not any_pointed:
+        return False
+    n_hist = s.counters[0]
+    q_prev = s.hist_q[n_hist - 2] if n_hist > 1 else s.q_out
+    bone_joint, bone_parent, joint_offset, P, jp, stretch = s.bone_joint, s.bone_parent, s.joint_offset, s.P, s.jp, \
+        s.cfg[C_STRETCH]
+    for _ in range(J):
+        ik_frame(bone_joint, bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.pelvis, joint_offset, P, ok, P,
+                 s.no_use, s.q_out[:7], q_prev, s.q_m, held, s.Rb, s.jp, s.W3, s.dv)
+        again = False
+        for n in range(bone_joint.shape[0]):
+            k, p = bone_joint[n], bone_parent[n]
+            if ok[k] and pointed[p]:
+                length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+                d = np.sqrt((P[k, 0] - jp[p, 0]) ** 2 + (P[k, 1] - jp[p, 1]) ** 2 + (P[k, 2] - jp[p, 2]) ** 2)
+                if abs(d - length) > max(stretch * length, STRETCH_MIN):
+                    ok[k] = False
+                    pointed[k] = True
+                    again = True
+        if not again:
+            break
+    s.hist_q[n_hist - 1, :] = s.q_m
+    for k in range(J):
+        if pointed[k]:
+            held[k] = False         # it had data: the windows still take its (winsorised) norms
+    return True
 
 
 @njit(cache=True)
@@ -485,7 +542,7 @@ def publish(s, trk):
     un-swapped), torque norms and causes (why each joint's current repair began: CAUSE_* bits); then the
     joints outside the model, constrained to the published hands (dynamics.extremities)."""
     modelled, mode, swp, ok, rep, cause = s.modelled, s.mode, s.swp, s.ok, s.rep, s.cause
-    held, stretched, why, trusted = s.held, s.stretched, s.why, s.trusted
+    held, stretched, why, trusted, pointed = s.held, s.stretched, s.why, s.trusted, s.pointed
     joints_out, state_out, torque_out, cause_out, norm_n = s.joints_out, s.state_out, s.torque_out, s.cause_out, \
         s.norms
     root = s.pelvis[0]
@@ -493,9 +550,13 @@ def publish(s, trk):
                        s.op, joints_out)
     for k in range(modelled.shape[0]):
         trusted[k] = False
+        if not cause[k]:
+            s.point_run[k] = 0
         if not modelled[k]:
             continue
-        if rep[k]:
+        if pointed[k]:
+            why[k] = CAUSE_STRETCH if stretched[k] else (CAUSE_TORQUE | CAUSE_ACCEL if cause[k] else CAUSE_CARRIED)
+        elif rep[k]:
             if not cause[k]:
                 why[k] = CAUSE_CARRIED
             elif held[k]:
@@ -508,7 +569,7 @@ def publish(s, trk):
             why[k] = 0
         elif why[k] == 0:
             why[k] = CAUSE_CARRIED          # simulated with the sub-tree of a joint above it
-        if mode[k] != FOLLOW or swp[k]:
+        if mode[k] != FOLLOW or swp[k] or pointed[k]:
             state_out[k] = REPAIRED
             cause_out[k] = why[k] | (CAUSE_SWAP if swp[k] else 0)
         else:
