@@ -49,6 +49,7 @@ class OnlineSettings:
     max_gap: float = 0.5          # s: a longer gap restarts a body's motion state
     teleport: float = 1.0         # m: so does a root jump this large in one frame
     range_margin: float = 0.2     # rad: a simulated joint stays within the range seen so far, plus this
+    young: float = 12.0           # a joint whose window is younger than min_window: floors times this
     stretch: float = 0.25         # a joint measured this far (share of its bone) off its bone's length jumped
     forget: float = 2.0           # s: a body unseen this long is forgotten
     height: float | None = None
@@ -64,7 +65,7 @@ class OnlineSettings:
         v[K.C_BLEND], v[K.C_ACCEPT], v[K.C_ACCEPT_RATE] = self.blend, self.accept, self.accept_rate
         v[K.C_OK_FRAMES], v[K.C_V_MAX] = self.ok_frames, self.v_max
         v[K.C_MAX_GAP], v[K.C_TELEPORT], v[K.C_RANGE_MARGIN] = self.max_gap, self.teleport, self.range_margin
-        v[K.C_STRETCH] = self.stretch
+        v[K.C_STRETCH], v[K.C_YOUNG] = self.stretch, self.young
         return v
 
 

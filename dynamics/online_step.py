@@ -28,8 +28,8 @@ FOLLOW, SIM, BLEND = 0, 1, 2                # repair mode of a joint
 STEPPED, DUPLICATE, RESTARTED = 0, 1, 2     # what `step` did with a frame
 # indices into the float settings vector `cfg`
 C_ALPHA, C_WINDOW, C_MIN_WINDOW, C_DAMPING, C_TORQUE_DECAY, C_HORIZON, C_BLEND, C_ACCEPT, C_ACCEPT_RATE, \
-    C_OK_FRAMES, C_V_MAX, C_MAX_GAP, C_TELEPORT, C_RANGE_MARGIN, C_STRETCH = range(15)
-N_CFG = 15
+    C_OK_FRAMES, C_V_MAX, C_MAX_GAP, C_TELEPORT, C_RANGE_MARGIN, C_STRETCH, C_YOUNG = range(16)
+N_CFG = 16
 POINT_FRAMES = 3        # a joint is held against its measurement for at most this many frames in a row
 STRETCH_MIN = 0.05      # m: bone length changes below this are sensor noise, whatever the bone
 SANE_RANGE = 50.0       # m: coordinates beyond this are garbage, treated as missing
@@ -221,14 +221,21 @@ def detect(s, judged):
         if held[k]:
             cause[k] = True             # no data: simulate it
             continue
-        if judged and win_count[k] >= min_window:
+        if not judged:
+            continue
+        # Until its window holds min_window frames a joint is judged by the body's own scale alone (the
+        # floors, from its mass and lengths, times `young`): a person who just stepped in is protected
+        # from the first judged frame.
+        if win_count[k] >= min_window:
             thr_n = max(_threshold(win_sums, win_count, k, 0, alpha), floor[k])
             thr_a = max(_threshold(win_sums, win_count, k, 2, alpha), floor[J + k])
-            flag[k] = norm_n[k] > thr_n
-            anom[k] = norm_n[J + k] > thr_a
-            thr_out[k] = thr_n
-            norm_n[2 * J + k] = min(norm_n[k], thr_n)
-            norm_n[3 * J + k] = min(norm_n[J + k], thr_a)
+        else:
+            thr_n, thr_a = cfg[C_YOUNG] * floor[k], cfg[C_YOUNG] * floor[J + k]
+        flag[k] = norm_n[k] > thr_n
+        anom[k] = norm_n[J + k] > thr_a
+        thr_out[k] = thr_n
+        norm_n[2 * J + k] = min(norm_n[k], thr_n)
+        norm_n[3 * J + k] = min(norm_n[J + k], thr_a)
     # Bones do not stretch: a joint measured far off its bone's length has jumped (also along the bone,
     # which leaves the bone's direction, and so the dynamics, unmoved).
     P, ok, joint_offset, stretch = s.P, s.ok, s.joint_offset, cfg[C_STRETCH]

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from physkel.drivers.files import read_recording
-from physkel.dynamics.frames import REPAIRED
+from physkel.dynamics.frames import REPAIRED, Frame, Recording
 from physkel.dynamics.layouts import KINECT_V2
 from physkel.dynamics.offline import Settings, correct_recording
 from physkel.dynamics.online import OnlineSettings, Pipeline
@@ -87,3 +87,24 @@ def test_hand_tip_and_thumb_spikes_are_flagged_and_repaired(mode):
     clean = np.r_[20:45, 100:len(truth)]
     assert np.median(err[clean][:, TIPS]) < 0.005
     assert (S[clean][:, TIPS] == REPAIRED).mean() < 0.01
+
+
+def test_a_body_entering_mid_stream_is_protected_in_its_first_second():
+    """CMU 07_03 (a walk) with nobody in the first 2 s: the person then steps in, and 0.5 s later their
+    left elbow spikes 25 cm for 2 frames. The spike must be flagged and repaired."""
+    if not WALK_07_03.exists():
+        pytest.skip(f"{WALK_07_03} not present")
+    rec = read_recording(WALK_07_03)
+    truth = np.stack([f.bodies[0].positions for f in rec.frames]).copy()
+    enter, elbow = 60, KINECT_V2.index("ElbowLeft")
+    spike = [enter + 15, enter + 16]
+    for i in spike:
+        rec.frames[i].bodies[0].positions[elbow] += [0.15, 0.2, 0.0]
+    frames = [Frame(f.t, () if i < enter else f.bodies) for i, f in enumerate(rec.frames)]
+    out = Pipeline(OnlineSettings(), rec.layout).run(Recording(rec.layout, rec.source, frames, rec.sensor))
+    assert all(not f.bodies for f in out[:enter])
+    J, S = _outputs(out[enter:])
+    i = [s - enter for s in spike]
+    assert (S[i, elbow] == REPAIRED).all()
+    err = np.linalg.norm(J[i, elbow] - truth[spike, elbow], axis=1)
+    assert err.max() < 0.05, err
