@@ -112,7 +112,7 @@ def extremity_step(ext_joint, ext_anchor, ext_hand, ext_length, P, ok, trk, trus
                     joints_out[k, j] += P[k, j] - P[p, j]
             if measured:
                 out_state[k], out_cause[k] = REPAIRED, CAUSE_OFFSET
-            elif ok[k] and ok[p]:
+            elif ok[k]:                         # measured, but the hand it hangs from is being repaired
                 out_state[k], out_cause[k] = REPAIRED, CAUSE_CARRIED
             else:
                 out_state[k], out_cause[k] = HELD, CAUSE_MISSING

@@ -108,3 +108,33 @@ def test_a_body_entering_mid_stream_is_protected_in_its_first_second():
     assert (S[i, elbow] == REPAIRED).all()
     err = np.linalg.norm(J[i, elbow] - truth[spike, elbow], axis=1)
     assert err.max() < 0.05, err
+
+
+@pytest.mark.parametrize("mode", ["online", "offline"])
+def test_a_collapsed_arm_is_held_with_its_carrier(mode):
+    """CMU 07_03 (a walk): the left arm collapses 80 % of the way toward SpineMid within 3 frames and stays
+    there for 0.6 s, as a Kinect does when the arm is hidden. The forearm cannot shrink like that, so the
+    arm below the elbow is held at its pose relative to the elbow, moving with the body: nearer the truth
+    than the measurement, and far nearer than holding the last good positions still in the room."""
+    if not WALK_07_03.exists():
+        pytest.skip(f"{WALK_07_03} not present")
+    rec = read_recording(WALK_07_03)
+    truth = np.stack([f.bodies[0].positions for f in rec.frames]).copy()
+    arm = [KINECT_V2.index(n + "Left") for n in ("Elbow", "Wrist", "Hand", "HandTip", "Thumb")]
+    mid = KINECT_V2.index("SpineMid")
+    start, stop = 50, 68
+    for n, i in enumerate(range(start, stop)):
+        w = 0.8 * min(1.0, (n + 1) / 3)
+        P = rec.frames[i].bodies[0].positions
+        P[arm] = (1 - w) * P[arm] + w * P[mid]
+    frames = (Pipeline(OnlineSettings(), rec.layout).run(rec) if mode == "online"
+              else correct_recording(rec, Settings())[0])
+    J, S = _outputs(frames)
+    hidden = slice(start, stop)
+    raw = np.stack([f.bodies[0].positions for f in rec.frames])
+    err = np.linalg.norm(J[hidden][:, arm] - truth[hidden][:, arm], axis=2).mean()
+    raw_err = np.linalg.norm(raw[hidden][:, arm] - truth[hidden][:, arm], axis=2).mean()
+    still = np.linalg.norm(truth[start - 1, arm][None] - truth[hidden][:, arm], axis=2).mean()
+    # the elbow's upper arm shrinks by less than the stretch threshold here: it follows the measurement
+    assert (S[hidden][:, arm[1:]] == REPAIRED).mean() > 0.9
+    assert err < 0.7 * raw_err and err < 0.5 * still, (err, raw_err, still)
