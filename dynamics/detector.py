@@ -75,21 +75,9 @@ def acceleration_norms(model: Model, A: np.ndarray) -> np.ndarray:
     return _per_joint(model, A, root)
 
 
-WINSOR = 5.0   # whole-recording statistics take each norm clipped at median + WINSOR x MAD (scaled to sigma)
-
-
 def _stats(X: np.ndarray, measured: np.ndarray, modelled: np.ndarray):
-    """Per joint (J,) mean and std of X (T, J) over the measured frames, winsorised: each value clipped at
-    median + WINSOR robust standard deviations (1.4826 MAD), so that a burst of glitches, however dense,
-    cannot raise the threshold that is to find them."""
     w = measured & modelled[None]
     n = np.maximum(w.sum(axis=0), 1)
-    cap = np.full(X.shape[1], np.inf)
-    for j in np.flatnonzero(w.any(axis=0)):
-        x = X[w[:, j], j]
-        med = np.median(x)
-        cap[j] = med + WINSOR * 1.4826 * np.median(np.abs(x - med))
-    X = np.minimum(X, cap[None])
     mean = np.where(w, X, 0.0).sum(axis=0) / n
     std = np.sqrt(np.where(w, (X - mean) ** 2, 0.0).sum(axis=0) / n)
     return mean, std
