@@ -1,22 +1,26 @@
 """The online step of one body, compiled, over its preallocated state (dynamics.online_state), in named
 stages that `step` runs in order: sanitise the input, restart after a gap or a jump, measure (legs
 un-swapped, inverse kinematics, history), measured_torques (causal derivatives, RNEA), detect against the
-rolling windows, attribute the flags to the bones that caused them, learn (feed the windows, keep the
-valid state), advance_modes of the repair state machine, simulate the repaired sub-trees (hybrid ABA),
-blend back, publish (forward kinematics, states, torques). Frame t is final when frame t arrives.
+rolling windows (or, while a window is young, the body's own floors), attribute the flags to the bones
+that caused them, point_repair the glitched joints (dropped from the measurement, IK solved again), learn
+(feed the windows, keep the valid state), advance_modes of the repair state machine, simulate the
+sub-trees of joints without data (hybrid ABA), blend back, publish (forward kinematics, states, torques,
+causes; hand tips and thumbs as constraints on the hand, dynamics.extremities). Frame t is final when
+frame t arrives.
 
-State per bone (mode): FOLLOW the measurement; SIM, simulated forward from the last valid state under the
-last valid torques decaying toward gravity compensation, with damping, bounded in velocity, range and
-horizon; BLEND back to the measurement once it is valid again and near the simulation. Output states are
-dynamics.frames' VALID / INFERRED_VALID / REPAIRED / HELD.
+State per bone (mode): FOLLOW the measurement (repaired in place by point_repair where it glitched); SIM,
+simulated forward from the last valid state under the last valid torques decaying toward gravity
+compensation, with damping, bounded in velocity, range and horizon; BLEND back to the measurement once it
+is valid again and near the simulation. Output states are dynamics.frames' VALID / INFERRED_VALID /
+REPAIRED / HELD, with CAUSE_* bits saying why.
 """
 import numpy as np
 from numba import njit
 
 from .derivatives import MIN_STEP, _frame, _slopes
 from .extremities import extremity_step
-from .frames import (CAUSE_ACCEL, CAUSE_CARRIED, CAUSE_MISSING, CAUSE_STRETCH, CAUSE_SWAP, CAUSE_TORQUE, HELD,
-                     INFERRED, INFERRED_VALID, REPAIRED, VALID)
+from .frames import (CAUSE_ACCEL, CAUSE_CARRIED, CAUSE_MISSING, CAUSE_STRETCH, CAUSE_SWAP, CAUSE_TORQUE, INFERRED,
+                     INFERRED_VALID, REPAIRED, VALID)
 from .ik import ik_frame
 from .kernels import aba_hybrid, forward_kinematics, rnea
 from .numba_cache import configure
@@ -256,10 +260,11 @@ def detect(s, judged):
 @njit(cache=True)
 def attribute(s, t):
     """Blame each flag on the nearest anomalously accelerating bones of its sub-tree, climb while the
-    bone above accelerates anomalously too, and mark the blamed sub-trees for repair in s.rep (the
-    offline detector's rule, dynamics.detector, one frame at a time). Online, a torque flag that no
-    anomalous acceleration explains is not repaired: with only a rolling window to judge by, such flags
-    are the heavy tail of real motion far more often than tracking failures."""
+    bone above accelerates anomalously too (the offline detector's rule, dynamics.detector, one frame at a
+    time); a blamed joint without data has its sub-tree marked for simulation in s.rep, one with data is
+    marked for point_repair in s.pointed. Online, a torque flag that no anomalous acceleration explains is
+    not repaired: with only a rolling window to judge by, such flags are the heavy tail of real motion far
+    more often than tracking failures."""
     lparent, subtree, depth, modelled = s.lparent, s.subtree, s.depth, s.modelled
     flag, anom, cause, rep = s.flag, s.anom, s.cause, s.rep
     J = modelled.shape[0]
