@@ -17,7 +17,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .dofs import ROOT_NQ, ROOT_NV
 from .numba_cache import configure
+from .rotations import quat_to_rot
 
 configure()
 
@@ -60,8 +62,8 @@ def _slopes(t, Q, S, H):
         _rot_log(Q[i, 3:7], Q[i + 1, 3:7], S[i, 3:6])
         for k in range(3):
             S[i, 3 + k] /= h
-        for k in range(7, Q.shape[1]):
-            S[i, k - 1] = (Q[i + 1, k] - Q[i, k]) / h
+        for k in range(ROOT_NQ, Q.shape[1]):   # joint angles: q index k is v index k - 1
+            S[i, k - ROOT_NQ + ROOT_NV] = (Q[i + 1, k] - Q[i, k]) / h
 
 
 @njit(cache=True, inline="always")
@@ -77,10 +79,7 @@ def _frame(qf, sm, sp, hm, hp, v, a):
     else:
         wm, wp, inv2 = hp / (hm + hp), hm / (hm + hp), 2.0 / (hm + hp)
     # root rotation R (root -> world) for expressing world rates in the root frame
-    x, y, z, w = qf[3], qf[4], qf[5], qf[6]
-    R00, R01, R02 = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
-    R10, R11, R12 = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
-    R20, R21, R22 = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    R00, R01, R02, R10, R11, R12, R20, R21, R22 = quat_to_rot(qf[3], qf[4], qf[5], qf[6])
     pd0 = wm * sm[0] + wp * sp[0]
     pd1 = wm * sm[1] + wp * sp[1]
     pd2 = wm * sm[2] + wp * sp[2]

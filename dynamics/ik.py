@@ -14,7 +14,9 @@ import numpy as np
 from numba import njit
 
 from .model import Model
+from .dofs import idx_q
 from .numba_cache import configure
+from .rotations import axis_angle_to_rot, quat_to_matrix
 
 configure()
 
@@ -57,11 +59,7 @@ def plan(model: Model) -> IKPlan:
 @njit(cache=True, inline="always")
 def _rot_cs(a, c, s, R):
     """R = rotation about unit axis a by the angle whose cosine and sine are c, s."""
-    u = 1.0 - c
-    x, y, z = a[0], a[1], a[2]
-    R[0, 0], R[0, 1], R[0, 2] = c + u * x * x, u * x * y - s * z, u * x * z + s * y
-    R[1, 0], R[1, 1], R[1, 2] = u * x * y + s * z, c + u * y * y, u * y * z - s * x
-    R[2, 0], R[2, 1], R[2, 2] = u * x * z - s * y, u * y * z + s * x, c + u * z * z
+    R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2] = axis_angle_to_rot(a, c, s)
 
 
 @njit(cache=True, inline="always")
@@ -179,14 +177,6 @@ def _quat_from_rot(R, prev, out):
 
 
 @njit(cache=True)
-def _quat_to_rot(qv, R):
-    x, y, z, w = qv[0], qv[1], qv[2], qv[3]
-    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
-    R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
-    R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
-
-
-@njit(cache=True)
 def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_offset, P, ok, dirs, use_dir,
              root_pose, q_prev, q, held, Rb, jp, W, d):
     """One frame: q from positions P (J, 3) where ok, continuing q_prev; where use_dir[k], bone k takes
@@ -197,13 +187,13 @@ def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_of
     for k in range(held.shape[0]):
         held[k] = False
     root = pelvis[0]
-    _quat_to_rot(q_prev[3:7], W[0])
+    quat_to_matrix(q_prev[3:7], W[0])
     if use_dir[root]:
-        _quat_to_rot(root_pose[3:7], Rb[0])
+        quat_to_matrix(root_pose[3:7], Rb[0])
     elif not _root_frame(P, ok, pelvis, W[0], Rb[0]):
         held[root] = True
     _quat_from_rot(Rb[0], q_prev[3:7], q[3:7])
-    _quat_to_rot(q[3:7], Rb[0])
+    quat_to_matrix(q[3:7], Rb[0])
     if use_dir[root]:
         q[0], q[1], q[2] = root_pose[0], root_pose[1], root_pose[2]
     elif ok[root]:
@@ -215,7 +205,8 @@ def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_of
     for n in range(bone_joint.shape[0]):
         k, p = bone_joint[n], bone_parent[n]
         Rp = Rb[parent_frame[n]]
-        t1, t2 = q_prev[7 + 2 * n], q_prev[8 + 2 * n]
+        i1, i2 = idx_q(1 + 2 * n), idx_q(2 + 2 * n)   # bone n's bodies: 1 + 2n, 2 + 2n
+        t1, t2 = q_prev[i1], q_prev[i2]
         c1, s1, c2, s2 = np.nan, 0.0, 0.0, 0.0
         solved = False
         if use_dir[k]:
@@ -230,7 +221,7 @@ def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_of
                 t1, t2, c1, s1, c2, s2 = solve_bone(d, a1[n], a2[n], d0[n], t1, t2, W[1])
                 solved = True
         held[k] = not solved
-        q[7 + 2 * n], q[8 + 2 * n] = t1, t2
+        q[i1], q[i2] = t1, t2
         if not solved:
             c1, s1, c2, s2 = np.cos(t1), np.sin(t1), np.cos(t2), np.sin(t2)
         _rot_cs(a1[n], c1, s1, W[1])

@@ -1,15 +1,19 @@
 """numba kernels over the Model arrays and Data buffers: forward kinematics, RNEA, ABA, CRBA.
 
-Each algorithm follows Featherstone's spatial_v2 (ID.m, FDab.m, HandC.m) and the paper's Algorithms 1-2;
-names are the book's. Spatial vectors are [angular; linear]. Body 0 is a free-flyer whose q, v and tau
-follow Pinocchio: q = [p, quaternion xyzw], v = [linear, angular] in the root frame. Bodies i >= 1 are
-revolute about axis[i] with one DOF at q[6 + i], v[5 + i]. Nothing here allocates; nothing checks its
-input: the checked entry points are in `dynamics.api`.
+Each algorithm follows Featherstone's spatial_v2 (ID.m, FDab.m, HandC.m) and the paper's Algorithms 1-2,
+with the book's names: Xup (here E, r: rotation and translation of the parent -> body transform), S (the
+joint axis s, S = [s; 0]), vJ = S qd, c = v x vJ, IA / pA (articulated inertia and bias force), U = IA S,
+d = S^T U, u = tau - S^T pA. Spatial vectors are [angular; linear]. Body 0 is a free-flyer whose q, v and
+tau follow Pinocchio (`dynamics.dofs`); bodies i >= 1 are revolute about axis[i] with one DOF at
+q[idx_q(i)], v[idx_v(i)]. Nothing here allocates; nothing checks its input: the checked entry points are
+`*_checked` below, called by `dynamics.api`.
 """
 import numpy as np
 from numba import njit
 
+from .dofs import idx_q, idx_v, root_component, swap_root
 from .numba_cache import configure
+from .rotations import axis_angle_to_rot, quat_to_rot
 
 configure()
 
@@ -19,33 +23,17 @@ def _root_placement(q, E, r):
     """Xup of the root from its free-flyer coordinates: E = R^T (world -> root), r = position."""
     x, y, z, w = q[3], q[4], q[5], q[6]
     n = 1.0 / np.sqrt(x * x + y * y + z * z + w * w)
-    x *= n
-    y *= n
-    z *= n
-    w *= n
-    # R (root -> world); store its transpose.
-    E[0, 0] = 1 - 2 * (y * y + z * z)
-    E[1, 0] = 2 * (x * y - z * w)
-    E[2, 0] = 2 * (x * z + y * w)
-    E[0, 1] = 2 * (x * y + z * w)
-    E[1, 1] = 1 - 2 * (x * x + z * z)
-    E[2, 1] = 2 * (y * z - x * w)
-    E[0, 2] = 2 * (x * z - y * w)
-    E[1, 2] = 2 * (y * z + x * w)
-    E[2, 2] = 1 - 2 * (x * x + y * y)
+    R00, R01, R02, R10, R11, R12, R20, R21, R22 = quat_to_rot(x * n, y * n, z * n, w * n)
+    E[0, 0], E[0, 1], E[0, 2] = R00, R10, R20
+    E[1, 0], E[1, 1], E[1, 2] = R01, R11, R21
+    E[2, 0], E[2, 1], E[2, 2] = R02, R12, R22
     r[0], r[1], r[2] = q[0], q[1], q[2]
 
 
 @njit(cache=True, inline="always")
 def _joint_placement(axis, E_tree, r_tree, theta, E, r):
     """Xup = XJ(theta) * Xtree for a revolute joint: E = rot(axis, theta)^T E_tree, r = r_tree."""
-    s, c = np.sin(theta), np.cos(theta)
-    kx, ky, kz = axis[0], axis[1], axis[2]
-    t = 1.0 - c
-    # rot(axis, theta)^T, Rodrigues
-    a00, a01, a02 = c + t * kx * kx, t * kx * ky + s * kz, t * kx * kz - s * ky
-    a10, a11, a12 = t * kx * ky - s * kz, c + t * ky * ky, t * ky * kz + s * kx
-    a20, a21, a22 = t * kx * kz + s * ky, t * ky * kz - s * kx, c + t * kz * kz
+    a00, a10, a20, a01, a11, a21, a02, a12, a22 = axis_angle_to_rot(axis, np.cos(theta), np.sin(theta))
     for j in range(3):
         b0, b1, b2 = E_tree[0, j], E_tree[1, j], E_tree[2, j]
         E[0, j] = a00 * b0 + a01 * b1 + a02 * b2
@@ -137,7 +125,7 @@ def _crf_add(v, h, out):
 
 @njit(cache=True, inline="always")
 def _joint_velocity(E, r, s, qd, v_parent, v, c):
-    """Revolute joint, forward pass: v = X v_parent + S qd, c = v x (S qd) (S = [s; 0])."""
+    """Revolute joint, forward pass: v = X v_parent + vJ, c = v x vJ, with vJ = S qd (S = [s; 0])."""
     _X_motion(E, r, v_parent, v)
     s0, s1, s2 = s[0], s[1], s[2]
     w0, w1, w2, l0, l1, l2 = v[0], v[1], v[2], v[3], v[4], v[5]
@@ -153,27 +141,47 @@ def _joint_velocity(E, r, s, qd, v_parent, v, c):
 
 
 @njit(cache=True, inline="always")
-def _joint_acceleration(E, r, s, a_parent, c, U, u, d, a):
-    """ABA's last pass for a revolute joint: a' = X a_parent + c, qdd = (u - U.a') / d, a = a' + S qdd."""
+def _bias_acceleration(E, r, a_parent, c, a):
+    """a = X a_parent + c: a body's acceleration before its own joint's (FDab.m's a')."""
     _X_motion(E, r, a_parent, a)
     for k in range(6):
         a[k] += c[k]
-    qdd = (u - (U[0] * a[0] + U[1] * a[1] + U[2] * a[2] + U[3] * a[3] + U[4] * a[4] + U[5] * a[5])) / d
+
+
+@njit(cache=True, inline="always")
+def _add_joint_acceleration(s, qdd, a):
+    """a += S qdd for a revolute joint S = [s; 0]."""
     a[0] += s[0] * qdd
     a[1] += s[1] * qdd
     a[2] += s[2] * qdd
+
+
+@njit(cache=True, inline="always")
+def _prescribed_acceleration(E, r, s, a_parent, c, qdd, a):
+    """a = X a_parent + c + S qdd for a joint whose qdd is given: RNEA's forward pass, and the prescribed
+    bodies of hybrid ABA. ABA's last pass is the same step with qdd solved in between (_joint_acceleration)."""
+    _bias_acceleration(E, r, a_parent, c, a)
+    _add_joint_acceleration(s, qdd, a)
+
+
+@njit(cache=True, inline="always")
+def _joint_acceleration(E, r, s, a_parent, c, U, u, d, a):
+    """ABA's last pass for a revolute joint: a' = X a_parent + c, qdd = (u - U.a') / d, a = a' + S qdd."""
+    _bias_acceleration(E, r, a_parent, c, a)
+    qdd = (u - (U[0] * a[0] + U[1] * a[1] + U[2] * a[2] + U[3] * a[3] + U[4] * a[4] + U[5] * a[5])) / d
+    _add_joint_acceleration(s, qdd, a)
     return qdd
 
 
 @njit(cache=True, inline="always")
 def _root_motion(q, v, a, g, E, r, v0, a0):
-    """The free-flyer root: its placement, v0 = vJ and a0 = X0 (-a_grav) + a_root, in Featherstone's
-    [angular; linear] order from Pinocchio's [linear; angular]."""
+    """The free-flyer root: its placement, v0 = vJ and a0 = X0 (-a_grav) + a_root (gravity as a fictitious
+    base acceleration, as ID.m does), both swapped into [angular; linear]."""
     _root_placement(q, E, r)
-    v0[0], v0[1], v0[2], v0[3], v0[4], v0[5] = v[3], v[4], v[5], v[0], v[1], v[2]
+    swap_root(v, v0)
+    swap_root(a, a0)
     for k in range(3):
-        a0[k] = a[3 + k]
-        a0[3 + k] = a[k] - (E[k, 0] * g[0] + E[k, 1] * g[1] + E[k, 2] * g[2])
+        a0[3 + k] -= E[k, 0] * g[0] + E[k, 1] * g[1] + E[k, 2] * g[2]
 
 
 @njit(cache=True, inline="always")
@@ -214,42 +222,28 @@ def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, h, IA_parent, pA_parent)
 
 @njit(cache=True)
 def rnea(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau):
-    """Inverse dynamics tau = ID(q, v, a) under gravity g (world frame): the paper's Algorithm 1."""
+    """Inverse dynamics tau = ID(q, v, a) under gravity g (world frame): the paper's Algorithm 1 (ID.m)."""
     nb = parent.shape[0]
+    # forward pass: Xup, v, a and the body forces f = I a + v x* I v, root to leaves
     _root_motion(q, v, a, g, E[0], r[0], vb[0], ab[0])
     for i in range(nb):
         if i > 0:
-            _joint_placement(axis[i], E_tree[i], r_tree[i], q[6 + i], E[i], r[i])
+            _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
             p = parent[i]
-            _X_motion(E[i], r[i], vb[p], vb[i])
-            _X_motion(E[i], r[i], ab[p], ab[i])
-            qd, qdd = v[5 + i], a[5 + i]
-            s0, s1, s2 = axis[i, 0], axis[i, 1], axis[i, 2]
-            # a += S qdd + v x (S qd)
-            w0, w1, w2, l0, l1, l2 = vb[i, 0], vb[i, 1], vb[i, 2], vb[i, 3], vb[i, 4], vb[i, 5]
-            ab[i, 0] += s0 * qdd + qd * (w1 * s2 - w2 * s1)
-            ab[i, 1] += s1 * qdd + qd * (w2 * s0 - w0 * s2)
-            ab[i, 2] += s2 * qdd + qd * (w0 * s1 - w1 * s0)
-            ab[i, 3] += qd * (l1 * s2 - l2 * s1)
-            ab[i, 4] += qd * (l2 * s0 - l0 * s2)
-            ab[i, 5] += qd * (l0 * s1 - l1 * s0)
-            vb[i, 0] += s0 * qd
-            vb[i, 1] += s1 * qd
-            vb[i, 2] += s2 * qd
-        # f = I a + v x* I v (zero for the massless links between a bone's two revolutes)
-        if I[i, 3, 3] == 0.0:
+            _joint_velocity(E[i], r[i], axis[i], v[idx_v(i)], vb[p], vb[i], h)   # h = c
+            _prescribed_acceleration(E[i], r[i], axis[i], ab[p], h, a[idx_v(i)], ab[i])
+        if I[i, 3, 3] == 0.0:   # the massless links between a bone's two revolutes
             for k in range(6):
                 fb[i, k] = 0.0
             continue
         _I_times(I[i], ab[i], fb[i])
         _I_times(I[i], vb[i], h)
         _crf_add(vb[i], h, fb[i])
+    # backward pass: tau = S^T f, f_parent += X^T f, leaves to root
     for i in range(nb - 1, 0, -1):
-        tau[5 + i] = axis[i, 0] * fb[i, 0] + axis[i, 1] * fb[i, 1] + axis[i, 2] * fb[i, 2]
+        tau[idx_v(i)] = axis[i, 0] * fb[i, 0] + axis[i, 1] * fb[i, 1] + axis[i, 2] * fb[i, 2]
         _XT_force_add(E[i], r[i], fb[i], fb[parent[i]])
-    for k in range(3):
-        tau[k] = fb[0, 3 + k]
-        tau[3 + k] = fb[0, k]
+    swap_root(fb[0], tau)
     return tau
 
 
@@ -258,32 +252,32 @@ def aba(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d
     """Forward dynamics qdd = FD(q, v, tau) under gravity g: the articulated-body algorithm (the paper's
     Algorithm 2; FDab.m), with the free-flyer root solved as a 6x6 articulated inertia."""
     nb = parent.shape[0]
-    # pass 1: velocities, velocity-product accelerations c, bias forces pA
+    # forward pass: Xup, v, c and the rigid-body IA = I, pA = v x* I v, root to leaves
     _root_placement(q, E[0], r[0])
-    vb[0, 0], vb[0, 1], vb[0, 2], vb[0, 3], vb[0, 4], vb[0, 5] = v[3], v[4], v[5], v[0], v[1], v[2]
+    swap_root(v, vb[0])
     for i in range(nb):
         for k in range(6):
             c[i, k] = 0.0
         if i > 0:
-            _joint_placement(axis[i], E_tree[i], r_tree[i], q[6 + i], E[i], r[i])
-            _joint_velocity(E[i], r[i], axis[i], v[5 + i], vb[parent[i]], vb[i], c[i])
+            _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
+            _joint_velocity(E[i], r[i], axis[i], v[idx_v(i)], vb[parent[i]], vb[i], c[i])
         _articulated_init(I[i], vb[i], h, IA[i], pA[i])
-    # pass 2: articulated inertias and bias forces, leaves to root
+    # backward pass: U, d, u, and IA, pA carried to the parent, leaves to root
     for i in range(nb - 1, 0, -1):
-        d[i], u[i] = _joint_projection(axis[i], tau[5 + i], IA[i], pA[i], U[i])
+        d[i], u[i] = _joint_projection(axis[i], tau[idx_v(i)], IA[i], pA[i], U[i])
         _articulated_to_parent(E[i], r[i], c[i], U[i], u[i], d[i], IA[i], pA[i], T, h, IA[parent[i]],
                                pA[parent[i]])
     # root: IA0 a0 = f0 - pA0 with f0 the applied root wrench, a0 its total acceleration (gravity folded)
-    for k in range(3):
-        h[k] = tau[3 + k] - pA[0, k]
-        h[3 + k] = tau[k] - pA[0, 3 + k]
+    swap_root(tau, h)
+    for k in range(6):
+        h[k] -= pA[0, k]
     _solve6(IA[0], h, L, ab[0])
+    swap_root(ab[0], qdd)
     for k in range(3):
-        qdd[k] = ab[0, 3 + k] + (E[0, k, 0] * g[0] + E[0, k, 1] * g[1] + E[0, k, 2] * g[2])
-        qdd[3 + k] = ab[0, k]
-    # pass 3: accelerations, root to leaves
+        qdd[k] += E[0, k, 0] * g[0] + E[0, k, 1] * g[1] + E[0, k, 2] * g[2]
+    # forward pass: qdd and a, root to leaves
     for i in range(1, nb):
-        qdd[5 + i] = _joint_acceleration(E[i], r[i], axis[i], ab[parent[i]], c[i], U[i], u[i], d[i], ab[i])
+        qdd[idx_v(i)] = _joint_acceleration(E[i], r[i], axis[i], ab[parent[i]], c[i], U[i], u[i], d[i], ab[i])
     return qdd
 
 
@@ -321,7 +315,7 @@ def placements(parent, axis, E_tree, r_tree, q, E, r, oR, op):
         for k in range(3):
             oR[0, j, k] = E[0, k, j]
     for i in range(1, parent.shape[0]):
-        _joint_placement(axis[i], E_tree[i], r_tree[i], q[6 + i], E[i], r[i])
+        _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
         p = parent[i]
         for j in range(3):
             op[i, j] = op[p, j] + oR[p, j, 0] * r[i, 0] + oR[p, j, 1] * r[i, 1] + oR[p, j, 2] * r[i, 2]
@@ -350,19 +344,20 @@ def crba(parent, axis, E_tree, r_tree, I, q, E, r, IC, T, h, M):
     nb = parent.shape[0]
     _root_placement(q, E[0], r[0])
     for i in range(1, nb):
-        _joint_placement(axis[i], E_tree[i], r_tree[i], q[6 + i], E[i], r[i])
+        _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
+    # composite inertias IC, leaves to root
     for i in range(nb):
         for j in range(6):
             for k in range(6):
                 IC[i, j, k] = I[i, j, k]
     for i in range(nb - 1, 0, -1):
         _XT_inertia_X_add(E[i], r[i], IC[i], T, IC[parent[i]])
-    # Pinocchio's free-flyer DOF k is Featherstone's component pm(k): [linear; angular] vs [angular; linear]
+    # M = S^T IC S: the root block, then each joint's column up its path to the root
     for a in range(6):
         for b in range(6):
-            M[a, b] = IC[0, (a + 3) % 6, (b + 3) % 6]
+            M[a, b] = IC[0, root_component(a), root_component(b)]
     for i in range(1, nb):
-        iv = 5 + i
+        iv = idx_v(i)
         for k in range(6):
             h[k] = IC[i, k, 0] * axis[i, 0] + IC[i, k, 1] * axis[i, 1] + IC[i, k, 2] * axis[i, 2]
         M[iv, iv] = axis[i, 0] * h[0] + axis[i, 1] * h[1] + axis[i, 2] * h[2]
@@ -375,14 +370,14 @@ def crba(parent, axis, E_tree, r_tree, I, q, E, r, IC, T, h, M):
                 h[k] = T[0, k]
             j = parent[j]
             Mji = axis[j, 0] * h[0] + axis[j, 1] * h[1] + axis[j, 2] * h[2]
-            M[5 + j, iv] = Mji
-            M[iv, 5 + j] = Mji
+            M[idx_v(j), iv] = Mji
+            M[iv, idx_v(j)] = Mji
         for k in range(6):
             T[0, k] = 0.0
         _XT_force_add(E[j], r[j], h, T[0])
         for a in range(6):
-            M[a, iv] = T[0, (a + 3) % 6]
-            M[iv, a] = T[0, (a + 3) % 6]
+            M[a, iv] = T[0, root_component(a)]
+            M[iv, a] = T[0, root_component(a)]
     return M
 
 
@@ -418,11 +413,11 @@ def momentum(parent, axis, E_tree, r_tree, I, body_mass, body_com, q, v, E, r, o
     """Whole-body spatial momentum [angular about the world origin; linear] in world coordinates into
     out[0:6], the whole-body centre of mass into out[6:9]; returns the kinetic energy."""
     placements(parent, axis, E_tree, r_tree, q, E, r, oR, op)
-    vb[0, 0], vb[0, 1], vb[0, 2], vb[0, 3], vb[0, 4], vb[0, 5] = v[3], v[4], v[5], v[0], v[1], v[2]
+    swap_root(v, vb[0])
     for i in range(1, parent.shape[0]):
         _X_motion(E[i], r[i], vb[parent[i]], vb[i])
         for k in range(3):
-            vb[i, k] += axis[i, k] * v[5 + i]
+            vb[i, k] += axis[i, k] * v[idx_v(i)]
     for k in range(9):
         out[k] = 0.0
     energy = 0.0
@@ -513,34 +508,28 @@ def aba_hybrid(parent, axis, E_tree, r_tree, I, q, v, a, tau, sim, g, E, r, vb, 
     _root_motion(q, v, a, g, E[0], r[0], vb[0], ab[0])
     for k in range(6):
         qdd[k] = a[k]
-    # pass 1: velocities; accelerations of prescribed bodies; bias terms of simulated ones
+    # forward pass: Xup, v, c; a of the prescribed bodies, IA = I and pA of the simulated ones
     for i in range(1, nb):
-        _joint_placement(axis[i], E_tree[i], r_tree[i], q[6 + i], E[i], r[i])
+        _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
         p = parent[i]
-        _joint_velocity(E[i], r[i], axis[i], v[5 + i], vb[p], vb[i], c[i])
-        s0, s1, s2 = axis[i, 0], axis[i, 1], axis[i, 2]
+        _joint_velocity(E[i], r[i], axis[i], v[idx_v(i)], vb[p], vb[i], c[i])
         if sim[i]:
             _articulated_init(I[i], vb[i], h, IA[i], pA[i])
         else:
-            _X_motion(E[i], r[i], ab[p], ab[i])
-            acc = a[5 + i]
-            qdd[5 + i] = acc
-            for k in range(6):
-                ab[i, k] += c[i, k]
-            ab[i, 0] += s0 * acc
-            ab[i, 1] += s1 * acc
-            ab[i, 2] += s2 * acc
-    # pass 2: articulated inertias within the simulated sub-trees, leaves to their bases
+            qdd[idx_v(i)] = a[idx_v(i)]
+            _prescribed_acceleration(E[i], r[i], axis[i], ab[p], c[i], a[idx_v(i)], ab[i])
+    # backward pass: U, d, u within the simulated sub-trees, IA and pA carried to simulated parents only
     for i in range(nb - 1, 0, -1):
         if not sim[i]:
             continue
-        d[i], u[i] = _joint_projection(axis[i], tau[5 + i], IA[i], pA[i], U[i])
+        d[i], u[i] = _joint_projection(axis[i], tau[idx_v(i)], IA[i], pA[i], U[i])
         p = parent[i]
         if p > 0 and sim[p]:
             _articulated_to_parent(E[i], r[i], c[i], U[i], u[i], d[i], IA[i], pA[i], T, h, IA[p], pA[p])
-    # pass 3: accelerations of the simulated bodies from their (prescribed or simulated) parents
+    # forward pass: qdd and a of the simulated bodies from their (prescribed or simulated) parents
     for i in range(1, nb):
         if not sim[i]:
             continue
-        qdd[5 + i] = _joint_acceleration(E[i], r[i], axis[i], ab[parent[i]], c[i], U[i], u[i], d[i], ab[i])
+        qdd[idx_v(i)] = _joint_acceleration(E[i], r[i], axis[i], ab[parent[i]], c[i], U[i], u[i], d[i],
+                                            ab[i])
     return qdd

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import anthropometry as anthro
+from .dofs import ROOT_NQ, ROOT_NV, idx_v
 from .layouts import Layout, get_layout
 
 INERTIAS = ("de_leva", "cylinder")
@@ -44,11 +45,11 @@ class Model:
 
     @property
     def nq(self) -> int:
-        return 7 + self.nb - 1
+        return ROOT_NQ + self.nb - 1
 
     @property
     def nv(self) -> int:
-        return 6 + self.nb - 1
+        return ROOT_NV + self.nb - 1
 
     def body_name(self, i: int) -> str:
         name = self.layout.names[self.body_joint[i]]
@@ -60,7 +61,7 @@ class Model:
         i = int(self.joint_body[k])
         if i <= 0:
             raise ValueError(f"joint {joint!r} has no bone in this model")
-        return 6 + i - 2, 6 + i - 1
+        return int(idx_v(i - 1)), int(idx_v(i))
 
     def neutral(self) -> np.ndarray:
         """The rest configuration q0: root at the origin, identity orientation, all angles zero."""
