@@ -1,6 +1,7 @@
 """Checked entry points: validate shapes, dtypes and values, name the bad argument in a ValueError, then
-run the kernel on the Data buffers. Validation costs one extra compiled call, so the checked path stays
-within the speed budget; the `*_unchecked` twins are for callers that already own well-formed arrays."""
+run the kernel on the Data buffers. RNEA and ABA check inside the kernel's own compiled call (float64
+vectors pass straight in; anything else is converted first, or refused), so checking costs next to
+nothing; the `*_unchecked` twins are for callers that already own well-formed arrays."""
 from __future__ import annotations
 
 import numpy as np
@@ -36,8 +37,12 @@ def _arrays(model: Model, data: Data, q, x1, n1: str, x2, n2: str, g):
             _vec("gravity", g, 3))
 
 
-def _raise(code: int, q, x1, n1: str, x2, n2: str, g):
+def _raise(code: int, q, x1, n1: str, x2, n2: str, g, model: Model | None = None):
     arg, index = divmod(code, 1_000_000)
+    if arg == 5:   # a compiled entry point found a vector of the wrong length
+        x, name = (q, x1, x2, g)[index], ("q", n1, n2, "gravity")[index]
+        n = 3 if index == 3 else model.nq if index == 0 else model.nv
+        raise ValueError(f"{name}: expected shape ({n},), got {x.shape}")
     if arg == 4:
         norm = float(np.sqrt(np.sum(q[3:7] ** 2)))
         raise ValueError(f"q: root quaternion q[3:7] (x, y, z, w) must have unit norm, has {norm:.6g}")
@@ -70,10 +75,15 @@ def _check(model: Model, data: Data, q, x1, n1: str, x2, n2: str, g):
 def rnea(model: Model, data: Data, q, v, a, gravity) -> np.ndarray:
     """Joint torques tau (nv,) that produce acceleration a at state (q, v) under gravity (3,). The
     result is data.tau, overwritten by the next call: copy it to keep it."""
-    q, v, a, g = _arrays(model, data, q, v, "v", a, "a", gravity)
-    code = K.rnea_checked(*data.model_args, q, v, a, g, *data.rnea_args, QUAT_TOL)
+    if data.model is not model:
+        raise ValueError("data: this Data was made for another Model")
+    try:   # float64 vectors go straight in: shapes and values are checked in the same compiled call
+        code = K.rnea_checked(*data.model_args, q, v, a, gravity, *data.rnea_args, QUAT_TOL)
+    except TypeError:   # anything else is converted, or refused with its name
+        q, v, a, gravity = _arrays(model, data, q, v, "v", a, "a", gravity)
+        code = K.rnea_checked(*data.model_args, q, v, a, gravity, *data.rnea_args, QUAT_TOL)
     if code >= 0:
-        _raise(code, q, v, "v", a, "a", g)
+        _raise(code, q, v, "v", a, "a", gravity, model)
     return data.tau
 
 
@@ -83,10 +93,15 @@ def rnea_unchecked(model: Model, data: Data, q, v, a, g) -> np.ndarray:
 
 def aba(model: Model, data: Data, q, v, tau, gravity) -> np.ndarray:
     """Accelerations (nv,) produced by torques tau at state (q, v) under gravity (3,); data.qdd."""
-    q, v, tau, g = _arrays(model, data, q, v, "v", tau, "tau", gravity)
-    code = K.aba_checked(*data.model_args, q, v, tau, g, *data.aba_args, QUAT_TOL)
+    if data.model is not model:
+        raise ValueError("data: this Data was made for another Model")
+    try:
+        code = K.aba_checked(*data.model_args, q, v, tau, gravity, *data.aba_args, QUAT_TOL)
+    except TypeError:
+        q, v, tau, gravity = _arrays(model, data, q, v, "v", tau, "tau", gravity)
+        code = K.aba_checked(*data.model_args, q, v, tau, gravity, *data.aba_args, QUAT_TOL)
     if code >= 0:
-        _raise(code, q, v, "v", tau, "tau", g)
+        _raise(code, q, v, "v", tau, "tau", gravity, model)
     return data.qdd
 
 

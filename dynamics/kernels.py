@@ -9,7 +9,7 @@ q[idx_q(i)], v[idx_v(i)]. Nothing here allocates; nothing checks its input: the 
 `*_checked` below, called by `dynamics.api`.
 """
 import numpy as np
-from numba import njit
+from numba import njit, types
 
 from .dofs import idx_q, idx_v, root_component, swap_root
 from .numba_cache import configure
@@ -478,20 +478,57 @@ def first_invalid(q, x1, x2, g, quat_tol):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def _first_misshapen(nb, q, x1, x2, g):
+    """-1 if q is (nq,), x1 and x2 (nv,) and g (3,) for nb bodies, else 5 * 10**6 + the first bad one's
+    argument number (first_invalid's numbering)."""
+    if q.shape[0] != idx_q(nb - 1) + 1:
+        return 5000000
+    if x1.shape[0] != idx_v(nb - 1) + 1:
+        return 5000001
+    if x2.shape[0] != idx_v(nb - 1) + 1:
+        return 5000002
+    if g.shape[0] != 3:
+        return 5000003
+    return -1
+
+
+def _array(ndim, dtype=types.float64, readonly=False):
+    return types.Array(dtype, ndim, "C", readonly=readonly)
+
+
+# The checked entry points are compiled for exactly the arrays Model (read-only) and Data hold, and for
+# C-contiguous writable float64 vectors: any other input is a TypeError at the call, which dynamics.api
+# turns into a conversion or a ValueError naming the argument, never a recompilation mid-stream.
+_MODEL = (_array(1, types.int64, True), _array(2, readonly=True), _array(3, readonly=True),
+          _array(2, readonly=True), _array(3, readonly=True))
+_VEC = _array(1)
+_STATE = (_VEC, _VEC, _VEC, _VEC)   # q, v, a or tau, gravity
+_RNEA_DATA = (_array(3), _array(2), _array(2), _array(2), _array(2), _VEC, _VEC)
+_ABA_DATA = (_array(3), _array(2), _array(2), _array(2), _array(3), _array(2), _array(2), _VEC, _VEC,
+             _array(2), _array(2), _array(2), _VEC, _VEC)
+
+
+@njit(types.int64(*_MODEL, *_STATE, *_RNEA_DATA, types.float64), cache=True)
 def rnea_checked(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau, quat_tol):
-    """rnea after first_invalid, in one compiled call; returns first_invalid's code (-1: tau is valid)."""
-    code = first_invalid(q, v, a, g, quat_tol)
+    """rnea after the shape and value checks, in one compiled call; returns -1 (tau is valid) or the code
+    of the first bad argument (_first_misshapen, then first_invalid)."""
+    code = _first_misshapen(parent.shape[0], q, v, a, g)
+    if code < 0:
+        code = first_invalid(q, v, a, g, quat_tol)
     if code < 0:
         rnea(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau)
     return code
 
 
-@njit(cache=True)
+@njit(types.int64(*_MODEL, *_STATE, *_ABA_DATA, types.float64), cache=True)
 def aba_checked(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d, u, ab, T, L, h, qdd,
                 quat_tol):
-    """aba after first_invalid, in one compiled call; returns first_invalid's code (-1: qdd is valid)."""
-    code = first_invalid(q, v, tau, g, quat_tol)
+    """aba after the shape and value checks, in one compiled call; returns -1 (qdd is valid) or the code
+    of the first bad argument."""
+    code = _first_misshapen(parent.shape[0], q, v, tau, g)
+    if code < 0:
+        code = first_invalid(q, v, tau, g, quat_tol)
     if code < 0:
         aba(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d, u, ab, T, L, h, qdd)
     return code

@@ -98,10 +98,18 @@ class Data:
         self.op = np.zeros((nb, 3))       # body origin in the world
         self.joints = np.zeros((nj, 3))   # joint positions in the world, layout order
         # Kernel argument tuples, built once so a call costs one unpacking, not twenty attribute lookups.
-        self.model_args = (model.parent, model.axis, model.E_tree, model.r_tree, model.I)
+        # Read-only views: the checked kernels are compiled for read-only Model arrays.
+        self.model_args = tuple(_read_only(x) for x in (model.parent, model.axis, model.E_tree, model.r_tree,
+                                                        model.I))
         self.rnea_args = (self.E, self.r, self.v, self.a, self.f, self.h, self.tau)
         self.aba_args = (self.E, self.r, self.v, self.c, self.IA, self.pA, self.U, self.d, self.u, self.a,
                          self.T, self.L, self.h, self.qdd)
+
+
+def _read_only(x: np.ndarray) -> np.ndarray:
+    view = x.view()
+    view.flags.writeable = False
+    return view
 
 
 def body_model(layout: str | Layout, height_m: float, mass_kg: float, *, sex: str = "male",
