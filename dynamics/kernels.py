@@ -73,34 +73,72 @@ def _XT_force_add(E, r, f, out):
 
 @njit(cache=True, inline="always")
 def _XT_inertia_X_add(E, r, Ia, T, out):
-    """out += X^T Ia X (articulated inertia to the parent frame), with X = [E 0; -E rx E], T scratch."""
-    # T = Ia X, column blocks: T[:, :3] = Ia[:, :3] E + Ia[:, 3:] F, T[:, 3:] = Ia[:, 3:] E, F = -E rx.
-    for i in range(6):
+    """out += X^T Ia X for X = [E 0; -E rx E] and a symmetric Ia = [A B; B^T C] (articulated or composite
+    inertia to the parent frame; T 6x6 scratch). Rotate the blocks, A' = E^T A E, B' = E^T B E,
+    C' = E^T C E, then shift by r: C'' = C', B'' = B' + rx C', A'' = A' + rx B'^T - B'' rx. The diagonal
+    blocks are computed on and above the diagonal and mirrored, so the result stays exactly symmetric."""
+    # T[0:3, 0:3] = A E, T[0:3, 3:6] = B E, T[3:6, 3:6] = C E
+    for i in range(3):
         for j in range(3):
-            T[i, 3 + j] = Ia[i, 3] * E[0, j] + Ia[i, 4] * E[1, j] + Ia[i, 5] * E[2, j]
-    for i in range(6):
-        # F column j = -E (r x e_j); Ia[:, 3:] F column j = -(T[:, 3:] applied to r x e_j)
-        t0, t1, t2 = T[i, 3], T[i, 4], T[i, 5]   # row i of Ia[:, 3:] E
-        # (Ia[:,3:] E) (-(r x e_j)) for j = 0, 1, 2 with r x e0 = (0, r2, -r1), r x e1 = (-r2, 0, r0),
-        # r x e2 = (r1, -r0, 0)
-        f0 = -(t1 * r[2] - t2 * r[1])
-        f1 = -(-t0 * r[2] + t2 * r[0])
-        f2 = -(t0 * r[1] - t1 * r[0])
-        T[i, 0] = Ia[i, 0] * E[0, 0] + Ia[i, 1] * E[1, 0] + Ia[i, 2] * E[2, 0] + f0
-        T[i, 1] = Ia[i, 0] * E[0, 1] + Ia[i, 1] * E[1, 1] + Ia[i, 2] * E[2, 1] + f1
-        T[i, 2] = Ia[i, 0] * E[0, 2] + Ia[i, 1] * E[1, 2] + Ia[i, 2] * E[2, 2] + f2
-    # out += X^T T = [E^T F^T; 0 E^T] T: rows 3.. = E^T T[3:], rows ..3 = E^T T[:3] + F^T T[3:],
-    # F^T = rx E^T so F^T y = r x (E^T y).
-    for j in range(6):
-        y0 = E[0, 0] * T[3, j] + E[1, 0] * T[4, j] + E[2, 0] * T[5, j]
-        y1 = E[0, 1] * T[3, j] + E[1, 1] * T[4, j] + E[2, 1] * T[5, j]
-        y2 = E[0, 2] * T[3, j] + E[1, 2] * T[4, j] + E[2, 2] * T[5, j]
-        out[3, j] += y0
-        out[4, j] += y1
-        out[5, j] += y2
-        out[0, j] += E[0, 0] * T[0, j] + E[1, 0] * T[1, j] + E[2, 0] * T[2, j] + r[1] * y2 - r[2] * y1
-        out[1, j] += E[0, 1] * T[0, j] + E[1, 1] * T[1, j] + E[2, 1] * T[2, j] + r[2] * y0 - r[0] * y2
-        out[2, j] += E[0, 2] * T[0, j] + E[1, 2] * T[1, j] + E[2, 2] * T[2, j] + r[0] * y1 - r[1] * y0
+            e0, e1, e2 = E[0, j], E[1, j], E[2, j]
+            T[i, j] = Ia[i, 0] * e0 + Ia[i, 1] * e1 + Ia[i, 2] * e2
+            T[i, 3 + j] = Ia[i, 3] * e0 + Ia[i, 4] * e1 + Ia[i, 5] * e2
+            T[3 + i, 3 + j] = Ia[3 + i, 3] * e0 + Ia[3 + i, 4] * e1 + Ia[3 + i, 5] * e2
+    # T[3:6, 0:3] = B'; then A' and C' in place, upper triangles (column j of A E is read before written)
+    for i in range(3):
+        for j in range(3):
+            T[3 + i, j] = E[0, i] * T[0, 3 + j] + E[1, i] * T[1, 3 + j] + E[2, i] * T[2, 3 + j]
+    for j in range(3):
+        a0 = E[0, 0] * T[0, j] + E[1, 0] * T[1, j] + E[2, 0] * T[2, j]
+        a1 = E[0, 1] * T[0, j] + E[1, 1] * T[1, j] + E[2, 1] * T[2, j]
+        a2 = E[0, 2] * T[0, j] + E[1, 2] * T[1, j] + E[2, 2] * T[2, j]
+        c0 = E[0, 0] * T[3, 3 + j] + E[1, 0] * T[4, 3 + j] + E[2, 0] * T[5, 3 + j]
+        c1 = E[0, 1] * T[3, 3 + j] + E[1, 1] * T[4, 3 + j] + E[2, 1] * T[5, 3 + j]
+        c2 = E[0, 2] * T[3, 3 + j] + E[1, 2] * T[4, 3 + j] + E[2, 2] * T[5, 3 + j]
+        T[0, j], T[1, j], T[2, j] = a0, a1, a2
+        T[3, 3 + j], T[4, 3 + j], T[5, 3 + j] = c0, c1, c2
+    for j in range(3):   # mirror the upper triangles of A' and C'
+        for i in range(j + 1, 3):
+            T[i, j] = T[j, i]
+            T[3 + i, 3 + j] = T[3 + j, 3 + i]
+    r0, r1, r2 = r[0], r[1], r[2]
+    # B'' = B' + r x (columns of C'), into T[0:3, 3:6] (B E is no longer needed)
+    for j in range(3):
+        c0, c1, c2 = T[3, 3 + j], T[4, 3 + j], T[5, 3 + j]
+        T[0, 3 + j] = T[3, j] + (r1 * c2 - r2 * c1)
+        T[1, 3 + j] = T[4, j] + (r2 * c0 - r0 * c2)
+        T[2, 3 + j] = T[5, j] + (r0 * c1 - r1 * c0)
+    # A'' = A' + rx B'^T - B'' rx: entry (i, j) = A'[i, j] + (r x B'[j, :])[i] - (B''[i, :] x r)[j]
+    for i in range(3):
+        for j in range(i, 3):
+            b0, b1, b2 = T[3 + j, 0], T[3 + j, 1], T[3 + j, 2]       # row j of B' = column j of B'^T
+            if i == 0:
+                rb = r1 * b2 - r2 * b1
+            elif i == 1:
+                rb = r2 * b0 - r0 * b2
+            else:
+                rb = r0 * b1 - r1 * b0
+            y0, y1, y2 = T[i, 3], T[i, 4], T[i, 5]                   # row i of B''
+            if j == 0:
+                yr = y1 * r2 - y2 * r1
+            elif j == 1:
+                yr = y2 * r0 - y0 * r2
+            else:
+                yr = y0 * r1 - y1 * r0
+            x = T[i, j] + rb - yr
+            out[i, j] += x
+            if j != i:
+                out[j, i] += x
+    for i in range(3):
+        for j in range(3):
+            x = T[i, 3 + j]
+            out[i, 3 + j] += x
+            out[3 + j, i] += x
+        for j in range(i, 3):
+            x = T[3 + i, 3 + j]
+            out[3 + i, 3 + j] += x
+            if j != i:
+                out[3 + j, 3 + i] += x
 
 
 @njit(cache=True, inline="always")
@@ -210,9 +248,11 @@ def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, h, IA_parent, pA_parent)
     """Ia = IA - U U^T / d, pa = pA + Ia c + U u / d (both in place), then added to the parent's:
     IA_p += X^T Ia X, pA_p += X^T pa (FDab.m's backward pass)."""
     inv_d = 1.0 / d
-    for j in range(6):
-        for k in range(6):
-            IA[j, k] -= U[j] * U[k] * inv_d
+    for j in range(6):   # symmetric: on and above the diagonal, mirrored
+        for k in range(j, 6):
+            x = IA[j, k] - U[j] * U[k] * inv_d
+            IA[j, k] = x
+            IA[k, j] = x
     _I_times(IA, c, h)
     for k in range(6):
         pA[k] += h[k] + U[k] * u * inv_d
@@ -261,7 +301,13 @@ def aba(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d
         if i > 0:
             _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
             _joint_velocity(E[i], r[i], axis[i], v[idx_v(i)], vb[parent[i]], vb[i], c[i])
-        _articulated_init(I[i], vb[i], h, IA[i], pA[i])
+        if I[i, 3, 3] == 0.0:   # massless link: nothing of its own to articulate
+            for j in range(6):
+                pA[i, j] = 0.0
+                for k in range(6):
+                    IA[i, j, k] = 0.0
+        else:
+            _articulated_init(I[i], vb[i], h, IA[i], pA[i])
     # backward pass: U, d, u, and IA, pA carried to the parent, leaves to root
     for i in range(nb - 1, 0, -1):
         d[i], u[i] = _joint_projection(axis[i], tau[idx_v(i)], IA[i], pA[i], U[i])
