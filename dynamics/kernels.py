@@ -224,14 +224,14 @@ def _root_motion(q, v, a, g, E, r, v0, a0):
 
 @njit(cache=True, inline="always")
 def _articulated_init(I, v, h, IA, pA):
-    """ABA's first pass for one body: IA = I, pA = v x* I v (h scratch)."""
+    """ABA's first pass for one body: IA = I, pA = v x* I v (h scratch; both zero for a massless link)."""
     for j in range(6):
+        pA[j] = 0.0
         for k in range(6):
             IA[j, k] = I[j, k]
-    _I_times(I, v, h)
-    for k in range(6):
-        pA[k] = 0.0
-    _crf_add(v, h, pA)
+    if I[3, 3] != 0.0:
+        _I_times(I, v, h)
+        _crf_add(v, h, pA)
 
 
 @njit(cache=True, inline="always")
@@ -301,13 +301,7 @@ def aba(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d
         if i > 0:
             _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
             _joint_velocity(E[i], r[i], axis[i], v[idx_v(i)], vb[parent[i]], vb[i], c[i])
-        if I[i, 3, 3] == 0.0:   # massless link: nothing of its own to articulate
-            for j in range(6):
-                pA[i, j] = 0.0
-                for k in range(6):
-                    IA[i, j, k] = 0.0
-        else:
-            _articulated_init(I[i], vb[i], h, IA[i], pA[i])
+        _articulated_init(I[i], vb[i], h, IA[i], pA[i])
     # backward pass: U, d, u, and IA, pA carried to the parent, leaves to root
     for i in range(nb - 1, 0, -1):
         d[i], u[i] = _joint_projection(axis[i], tau[idx_v(i)], IA[i], pA[i], U[i])

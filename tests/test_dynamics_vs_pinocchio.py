@@ -115,3 +115,65 @@ def test_forward_kinematics_matches_pinocchio_frames(tmp_path):
                 continue
             ref = pd.oMi[b + 1].act(model.joint_offset[k])
             np.testing.assert_allclose(joints[k], ref, atol=1e-12)
+
+
+def test_hybrid_aba_solves_the_simulated_subtrees_and_keeps_the_prescribed(tmp_path):
+    """aba_hybrid: prescribed DOFs keep their accelerations, simulated sub-trees get the accelerations whose
+    inverse dynamics (Pinocchio's RNEA) gives back their torques."""
+    from physkel.dynamics import kernels
+    model = dynamics.body_model("kinect_v2", 1.75, 70.0)
+    data = dynamics.Data(model)
+    pm, pd = pinocchio_model(model, tmp_path)
+    lay = model.layout
+    # simulate both arms below the shoulder and the left leg below the hip: whole sub-trees
+    sim = np.zeros(model.nb, dtype=np.bool_)
+    for joint in ("ElbowLeft", "ElbowRight", "KneeLeft"):
+        first = int(model.joint_body[lay.index(joint)]) - 1
+        sub = {first}
+        for i in range(first + 1, model.nb):
+            if int(model.parent[i]) in sub:
+                sub.add(i)
+        sim[sorted(sub)] = True
+    dof = np.zeros(model.nv, dtype=bool)
+    dof[5 + np.flatnonzero(sim)] = True
+    qdd = np.empty(model.nv)
+    rng = np.random.default_rng(5)
+    for q, v, a in random_states(model, rng, 50):
+        tau = rng.normal(0, 20, model.nv)
+        kernels.aba_hybrid(*data.model_args, q, v, a, tau, sim, GRAVITY, data.E, data.r, data.v, data.c, data.IA,
+                           data.pA, data.U, data.d, data.u, data.a, data.T, data.h, qdd)
+        np.testing.assert_array_equal(qdd[~dof], a[~dof])
+        back = pin.rnea(pm, pd, q, v, qdd)
+        assert rel(back[dof], tau[dof]) < 1e-10
+
+
+def test_dof_offsets_are_pinocchios_idx_q_and_idx_v(tmp_path):
+    from physkel.dynamics.dofs import idx_q, idx_v
+    model = dynamics.body_model("nite2", 1.75, 70.0)
+    pm, _ = pinocchio_model(model, tmp_path)
+    assert (pm.nq, pm.nv) == (model.nq, model.nv)
+    for i in range(1, model.nb):   # Pinocchio's joint 1 is the free-flyer, joint i + 1 our body i
+        assert (pm.joints[i + 1].idx_q, pm.joints[i + 1].idx_v) == (idx_q(i), idx_v(i))
+
+
+def test_one_quaternion_helper_matches_pinocchio():
+    from numba import njit
+    from physkel.dynamics.rotations import axis_angle_to_rot, quat_to_matrix
+
+    @njit
+    def both(quat, k, theta, Rq, Rk):
+        quat_to_matrix(quat, Rq)
+        Rk[0, 0], Rk[0, 1], Rk[0, 2], Rk[1, 0], Rk[1, 1], Rk[1, 2], Rk[2, 0], Rk[2, 1], Rk[2, 2] = \
+            axis_angle_to_rot(k, np.cos(theta), np.sin(theta))
+
+    rng = np.random.default_rng(2)
+    Rq, Rk = np.empty((3, 3)), np.empty((3, 3))
+    for _ in range(20):
+        quat = rng.normal(size=4)
+        quat /= np.linalg.norm(quat)
+        k = rng.normal(size=3)
+        k /= np.linalg.norm(k)
+        theta = rng.uniform(-np.pi, np.pi)
+        both(quat, k, theta, Rq, Rk)
+        np.testing.assert_allclose(Rq, pin.Quaternion(quat[3], *quat[:3]).matrix(), atol=1e-15)
+        np.testing.assert_allclose(Rk, pin.AngleAxis(theta, k).matrix(), atol=1e-15)
