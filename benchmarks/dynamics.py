@@ -1,9 +1,10 @@
 """Microseconds per call of our RNEA / ABA (checked and unchecked, called from Python) next to Pinocchio's
 on the same model loaded from our URDF, measured in the same run; and batch RNEA throughput.
 
-    python benchmarks/dynamics.py [--layout kinect_v2] [--repeat 5]
+    python benchmarks/dynamics.py [--layout kinect_v2] [--repeat 30] [--calls 2000]
 
-Machines here are noisy: read the ratios, and the best of several repeats.
+Machines here are noisy: read the ratios. Each repeat times every function in turn over a short window
+(a few milliseconds, shorter than a time slice), and the best window counts.
 """
 from __future__ import annotations
 
@@ -19,22 +20,26 @@ from physkel import dynamics
 from physkel.dynamics.urdf import to_urdf
 
 
-def per_call_us(fn, n: int, repeat: int) -> float:
-    fn()
-    best = float("inf")
+def per_call_us(fns: dict, n: int, repeat: int) -> dict:
+    """Best microseconds per call of each function; every repeat times all of them in turn, so on a shared
+    machine each ratio compares calls made within the same fraction of a second."""
+    for fn in fns.values():
+        fn()
+    best = dict.fromkeys(fns, float("inf"))
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / n)
-    return best * 1e6
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            for _ in range(n):
+                fn()
+            best[name] = min(best[name], (time.perf_counter() - t0) / n)
+    return {name: t * 1e6 for name, t in best.items()}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--layout", default="kinect_v2")
-    ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--calls", type=int, default=20000)
+    ap.add_argument("--repeat", type=int, default=30)
+    ap.add_argument("--calls", type=int, default=2000)
     ap.add_argument("--frames", type=int, default=10000)
     args = ap.parse_args()
 
@@ -56,16 +61,18 @@ def main() -> None:
     v, a = rng.normal(size=model.nv), rng.normal(size=model.nv)
     tau = pin.rnea(pm, pd, q, v, a).copy()
     assert np.allclose(dynamics.rnea(model, data, q, v, a, g), tau, rtol=1e-9, atol=1e-9)
+    assert np.allclose(dynamics.aba(model, data, q, v, tau, g), a, rtol=1e-8, atol=1e-8)
 
     n, r = args.calls, args.repeat
-    rows = [
-        ("rnea", per_call_us(lambda: dynamics.rnea(model, data, q, v, a, g), n, r),
-         per_call_us(lambda: dynamics.rnea_unchecked(model, data, q, v, a, g), n, r),
-         per_call_us(lambda: pin.rnea(pm, pd, q, v, a), n, r)),
-        ("aba", per_call_us(lambda: dynamics.aba(model, data, q, v, tau, g), n, r),
-         per_call_us(lambda: dynamics.aba_unchecked(model, data, q, v, tau, g), n, r),
-         per_call_us(lambda: pin.aba(pm, pd, q, v, tau), n, r)),
-    ]
+    us = per_call_us({
+        "rnea": lambda: dynamics.rnea(model, data, q, v, a, g),
+        "rnea_unchecked": lambda: dynamics.rnea_unchecked(model, data, q, v, a, g),
+        "pin.rnea": lambda: pin.rnea(pm, pd, q, v, a),
+        "aba": lambda: dynamics.aba(model, data, q, v, tau, g),
+        "aba_unchecked": lambda: dynamics.aba_unchecked(model, data, q, v, tau, g),
+        "pin.aba": lambda: pin.aba(pm, pd, q, v, tau),
+    }, n, r)
+    rows = [(name, us[name], us[f"{name}_unchecked"], us[f"pin.{name}"]) for name in ("rnea", "aba")]
     print(f"model {args.layout}: {model.nb} bodies, nq={model.nq}, nv={model.nv}; best of {r} x {n} calls")
     print(f"{'':6s} {'physkel':>10s} {'unchecked':>10s} {'pinocchio':>10s} {'ratio':>7s} {'ratio(unchecked)':>17s}")
     for name, ours, raw, ref in rows:

@@ -72,11 +72,25 @@ def _check(model: Model, data: Data, q, x1, n1: str, x2, n2: str, g):
     return q, x1, x2, g
 
 
+_strict = False
+
+
+def _make_strict() -> None:
+    """Compile (or load from the cache) the checked kernels for their one signature, then refuse others."""
+    global _strict
+    for kernel, sig in ((K.rnea_checked, K.RNEA_CHECKED_SIG), (K.aba_checked, K.ABA_CHECKED_SIG)):
+        kernel.compile(sig)
+        kernel.disable_compile()
+    _strict = True
+
+
 def rnea(model: Model, data: Data, q, v, a, gravity) -> np.ndarray:
     """Joint torques tau (nv,) that produce acceleration a at state (q, v) under gravity (3,). The
     result is data.tau, overwritten by the next call: copy it to keep it."""
     if data.model is not model:
         raise ValueError("data: this Data was made for another Model")
+    if not _strict:
+        _make_strict()
     try:   # float64 vectors go straight in: shapes and values are checked in the same compiled call
         code = K.rnea_checked(*data.model_args, q, v, a, gravity, *data.rnea_args, QUAT_TOL)
     except TypeError:   # anything else is converted, or refused with its name
@@ -95,6 +109,8 @@ def aba(model: Model, data: Data, q, v, tau, gravity) -> np.ndarray:
     """Accelerations (nv,) produced by torques tau at state (q, v) under gravity (3,); data.qdd."""
     if data.model is not model:
         raise ValueError("data: this Data was made for another Model")
+    if not _strict:
+        _make_strict()
     try:
         code = K.aba_checked(*data.model_args, q, v, tau, gravity, *data.aba_args, QUAT_TOL)
     except TypeError:

@@ -537,9 +537,10 @@ def _array(ndim, dtype=types.float64, readonly=False):
     return types.Array(dtype, ndim, "C", readonly=readonly)
 
 
-# The checked entry points are compiled for exactly the arrays Model (read-only) and Data hold, and for
-# C-contiguous writable float64 vectors: any other input is a TypeError at the call, which dynamics.api
-# turns into a conversion or a ValueError naming the argument, never a recompilation mid-stream.
+# The one signature of each checked entry point: exactly the arrays Model (read-only) and Data hold, and
+# C-contiguous writable float64 vectors. dynamics.api compiles (or loads) just these and then refuses any
+# other: a list, ints or a strided view is a TypeError at the call, which it converts or names, never a new
+# compilation mid-stream. (Compiled on first use, not at import, so importing stays cheap.)
 _MODEL = (_array(1, types.int64, True), _array(2, readonly=True), _array(3, readonly=True),
           _array(2, readonly=True), _array(3, readonly=True))
 _VEC = _array(1)
@@ -547,9 +548,11 @@ _STATE = (_VEC, _VEC, _VEC, _VEC)   # q, v, a or tau, gravity
 _RNEA_DATA = (_array(3), _array(2), _array(2), _array(2), _array(2), _VEC, _VEC)
 _ABA_DATA = (_array(3), _array(2), _array(2), _array(2), _array(3), _array(2), _array(2), _VEC, _VEC,
              _array(2), _array(2), _array(2), _VEC, _VEC)
+RNEA_CHECKED_SIG = types.int64(*_MODEL, *_STATE, *_RNEA_DATA, types.float64)
+ABA_CHECKED_SIG = types.int64(*_MODEL, *_STATE, *_ABA_DATA, types.float64)
 
 
-@njit(types.int64(*_MODEL, *_STATE, *_RNEA_DATA, types.float64), cache=True)
+@njit(cache=True)
 def rnea_checked(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau, quat_tol):
     """rnea after the shape and value checks, in one compiled call; returns -1 (tau is valid) or the code
     of the first bad argument (_first_misshapen, then first_invalid)."""
@@ -561,7 +564,7 @@ def rnea_checked(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, 
     return code
 
 
-@njit(types.int64(*_MODEL, *_STATE, *_ABA_DATA, types.float64), cache=True)
+@njit(cache=True)
 def aba_checked(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d, u, ab, T, L, h, qdd,
                 quat_tol):
     """aba after the shape and value checks, in one compiled call; returns -1 (qdd is valid) or the code
