@@ -31,10 +31,11 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-from .ik import _matmul3, _quat_from_rot, _quat_to_rot, _root_frame, plan
+from .ik import _matmul3, _quat_from_rot, _root_frame, plan
 from .layouts import Layout, get_layout
 from .model import Model, body_model
 from .numba_cache import configure
+from .rotations import quat_to_matrix
 
 configure()
 
@@ -115,7 +116,7 @@ def orient_frame(order, parents, ref, R_root, joints, O, W, prev, out):
 @njit(cache=True)
 def orient_pose(order, parents, ref, q, joints, R, O, W, prev, out):
     """orient_frame with the root rotation of model coordinates q (nq,) (R: scratch (3, 3))."""
-    _quat_to_rot(q[3:7], R)
+    quat_to_matrix(q[3:7], R)
     return orient_frame(order, parents, ref, R, joints, O, W, prev, out)
 
 
