@@ -1,10 +1,11 @@
 """Microseconds per call of our RNEA / ABA (checked and unchecked, called from Python) next to Pinocchio's
 on the same model loaded from our URDF, measured in the same run; and batch RNEA throughput.
 
-    python benchmarks/dynamics.py [--layout kinect_v2] [--repeat 30] [--calls 2000]
+    python benchmarks/dynamics.py [--layout kinect_v2] [--repeat 300] [--calls 200]
 
 Machines here are noisy: read the ratios. Each repeat times every function in turn over a short window
-(a few milliseconds, shorter than a time slice), and the best window counts.
+(200 calls, 1-3 ms: shorter than a time slice, so some windows run undisturbed even on a loaded machine),
+and the best window counts.
 """
 from __future__ import annotations
 
@@ -38,9 +39,9 @@ def per_call_us(fns: dict, n: int, repeat: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--layout", default="kinect_v2")
-    ap.add_argument("--repeat", type=int, default=30)
-    ap.add_argument("--calls", type=int, default=2000)
-    ap.add_argument("--frames", type=int, default=10000)
+    ap.add_argument("--repeat", type=int, default=300)
+    ap.add_argument("--calls", type=int, default=200)
+    ap.add_argument("--frames", type=int, default=200)
     args = ap.parse_args()
 
     model = dynamics.body_model(args.layout, 1.75, 70.0)
@@ -83,16 +84,13 @@ def main() -> None:
     Q[:, 7:] += rng.normal(0, 0.1, (T, model.nq - 7))
     V, A = rng.normal(size=(T, model.nv)), rng.normal(size=(T, model.nv))
     out = np.empty((T, model.nv))
-    dynamics.rnea_batch(model, data, Q, V, A, g, out)
-    best = float("inf")
-    for _ in range(r):
-        t0 = time.perf_counter()
-        dynamics.rnea_batch(model, data, Q, V, A, g, out)
-        best = min(best, time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    for t in range(T):
-        pin.rnea(pm, pd, Q[t], V[t], A[t])
-    ref = time.perf_counter() - t0
+    def pin_loop():
+        for t in range(T):
+            pin.rnea(pm, pd, Q[t], V[t], A[t])
+
+    batch = per_call_us({"ours": lambda: dynamics.rnea_batch(model, data, Q, V, A, g, out), "pin": pin_loop},
+                        1, max(1, r // 3))
+    best, ref = batch["ours"] * 1e-6, batch["pin"] * 1e-6
     print(f"batch rnea, {T} frames: {T / best:,.0f} frames/s (pinocchio per-frame loop from Python: "
           f"{T / ref:,.0f} frames/s; ratio {ref / best:.2f}x)")
 
