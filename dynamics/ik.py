@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .model import Model
 from .dofs import idx_q
+from .model import Model
 from .numba_cache import configure
 from .rotations import axis_angle_to_rot, quat_to_matrix
 
