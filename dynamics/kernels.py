@@ -1,15 +1,19 @@
 """numba kernels over the Model arrays and Data buffers: forward kinematics, RNEA, ABA, CRBA.
 
-Each algorithm follows Featherstone's spatial_v2 (ID.m, FDab.m, HandC.m) and the paper's Algorithms 1-2;
-names are the book's. Spatial vectors are [angular; linear]. Body 0 is a free-flyer whose q, v and tau
-follow Pinocchio: q = [p, quaternion xyzw], v = [linear, angular] in the root frame. Bodies i >= 1 are
-revolute about axis[i] with one DOF at q[6 + i], v[5 + i]. Nothing here allocates; nothing checks its
-input: the checked entry points are in `dynamics.api`.
+Each algorithm follows Featherstone's spatial_v2 (ID.m, FDab.m, HandC.m) and the paper's Algorithms 1-2,
+with the book's names: Xup (here E, r: rotation and translation of the parent -> body transform), S (the
+joint axis s, S = [s; 0]), vJ = S qd, c = v x vJ, IA / pA (articulated inertia and bias force), U = IA S,
+d = S^T U, u = tau - S^T pA. Spatial vectors are [angular; linear]. Body 0 is a free-flyer whose q, v and
+tau follow Pinocchio (`dynamics.dofs`); bodies i >= 1 are revolute about axis[i] with one DOF at
+q[idx_q(i)], v[idx_v(i)]. Nothing here allocates; nothing checks its input: the checked entry points are
+`*_checked` below, called by `dynamics.api`.
 """
 import numpy as np
-from numba import njit
+from numba import njit, types
 
+from .dofs import idx_q, idx_v, root_component, swap_root
 from .numba_cache import configure
+from .rotations import axis_angle_to_rot, quat_to_rot
 
 configure()
 
@@ -19,33 +23,17 @@ def _root_placement(q, E, r):
     """Xup of the root from its free-flyer coordinates: E = R^T (world -> root), r = position."""
     x, y, z, w = q[3], q[4], q[5], q[6]
     n = 1.0 / np.sqrt(x * x + y * y + z * z + w * w)
-    x *= n
-    y *= n
-    z *= n
-    w *= n
-    # R (root -> world); store its transpose.
-    E[0, 0] = 1 - 2 * (y * y + z * z)
-    E[1, 0] = 2 * (x * y - z * w)
-    E[2, 0] = 2 * (x * z + y * w)
-    E[0, 1] = 2 * (x * y + z * w)
-    E[1, 1] = 1 - 2 * (x * x + z * z)
-    E[2, 1] = 2 * (y * z - x * w)
-    E[0, 2] = 2 * (x * z - y * w)
-    E[1, 2] = 2 * (y * z + x * w)
-    E[2, 2] = 1 - 2 * (x * x + y * y)
+    R00, R01, R02, R10, R11, R12, R20, R21, R22 = quat_to_rot(x * n, y * n, z * n, w * n)
+    E[0, 0], E[0, 1], E[0, 2] = R00, R10, R20
+    E[1, 0], E[1, 1], E[1, 2] = R01, R11, R21
+    E[2, 0], E[2, 1], E[2, 2] = R02, R12, R22
     r[0], r[1], r[2] = q[0], q[1], q[2]
 
 
 @njit(cache=True, inline="always")
 def _joint_placement(axis, E_tree, r_tree, theta, E, r):
     """Xup = XJ(theta) * Xtree for a revolute joint: E = rot(axis, theta)^T E_tree, r = r_tree."""
-    s, c = np.sin(theta), np.cos(theta)
-    kx, ky, kz = axis[0], axis[1], axis[2]
-    t = 1.0 - c
-    # rot(axis, theta)^T, Rodrigues
-    a00, a01, a02 = c + t * kx * kx, t * kx * ky + s * kz, t * kx * kz - s * ky
-    a10, a11, a12 = t * kx * ky - s * kz, c + t * ky * ky, t * ky * kz + s * kx
-    a20, a21, a22 = t * kx * kz + s * ky, t * ky * kz - s * kx, c + t * kz * kz
+    a00, a10, a20, a01, a11, a21, a02, a12, a22 = axis_angle_to_rot(axis, np.cos(theta), np.sin(theta))
     for j in range(3):
         b0, b1, b2 = E_tree[0, j], E_tree[1, j], E_tree[2, j]
         E[0, j] = a00 * b0 + a01 * b1 + a02 * b2
@@ -85,34 +73,72 @@ def _XT_force_add(E, r, f, out):
 
 @njit(cache=True, inline="always")
 def _XT_inertia_X_add(E, r, Ia, T, out):
-    """out += X^T Ia X (articulated inertia to the parent frame), with X = [E 0; -E rx E], T scratch."""
-    # T = Ia X, column blocks: T[:, :3] = Ia[:, :3] E + Ia[:, 3:] F, T[:, 3:] = Ia[:, 3:] E, F = -E rx.
-    for i in range(6):
+    """out += X^T Ia X for X = [E 0; -E rx E] and a symmetric Ia = [A B; B^T C] (articulated or composite
+    inertia to the parent frame; T 6x6 scratch). Rotate the blocks, A' = E^T A E, B' = E^T B E,
+    C' = E^T C E, then shift by r: C'' = C', B'' = B' + rx C', A'' = A' + rx B'^T - B'' rx. The diagonal
+    blocks are computed on and above the diagonal and mirrored, so the result stays exactly symmetric."""
+    # T[0:3, 0:3] = A E, T[0:3, 3:6] = B E, T[3:6, 3:6] = C E
+    for i in range(3):
         for j in range(3):
-            T[i, 3 + j] = Ia[i, 3] * E[0, j] + Ia[i, 4] * E[1, j] + Ia[i, 5] * E[2, j]
-    for i in range(6):
-        # F column j = -E (r x e_j); Ia[:, 3:] F column j = -(T[:, 3:] applied to r x e_j)
-        t0, t1, t2 = T[i, 3], T[i, 4], T[i, 5]   # row i of Ia[:, 3:] E
-        # (Ia[:,3:] E) (-(r x e_j)) for j = 0, 1, 2 with r x e0 = (0, r2, -r1), r x e1 = (-r2, 0, r0),
-        # r x e2 = (r1, -r0, 0)
-        f0 = -(t1 * r[2] - t2 * r[1])
-        f1 = -(-t0 * r[2] + t2 * r[0])
-        f2 = -(t0 * r[1] - t1 * r[0])
-        T[i, 0] = Ia[i, 0] * E[0, 0] + Ia[i, 1] * E[1, 0] + Ia[i, 2] * E[2, 0] + f0
-        T[i, 1] = Ia[i, 0] * E[0, 1] + Ia[i, 1] * E[1, 1] + Ia[i, 2] * E[2, 1] + f1
-        T[i, 2] = Ia[i, 0] * E[0, 2] + Ia[i, 1] * E[1, 2] + Ia[i, 2] * E[2, 2] + f2
-    # out += X^T T = [E^T F^T; 0 E^T] T: rows 3.. = E^T T[3:], rows ..3 = E^T T[:3] + F^T T[3:],
-    # F^T = rx E^T so F^T y = r x (E^T y).
-    for j in range(6):
-        y0 = E[0, 0] * T[3, j] + E[1, 0] * T[4, j] + E[2, 0] * T[5, j]
-        y1 = E[0, 1] * T[3, j] + E[1, 1] * T[4, j] + E[2, 1] * T[5, j]
-        y2 = E[0, 2] * T[3, j] + E[1, 2] * T[4, j] + E[2, 2] * T[5, j]
-        out[3, j] += y0
-        out[4, j] += y1
-        out[5, j] += y2
-        out[0, j] += E[0, 0] * T[0, j] + E[1, 0] * T[1, j] + E[2, 0] * T[2, j] + r[1] * y2 - r[2] * y1
-        out[1, j] += E[0, 1] * T[0, j] + E[1, 1] * T[1, j] + E[2, 1] * T[2, j] + r[2] * y0 - r[0] * y2
-        out[2, j] += E[0, 2] * T[0, j] + E[1, 2] * T[1, j] + E[2, 2] * T[2, j] + r[0] * y1 - r[1] * y0
+            e0, e1, e2 = E[0, j], E[1, j], E[2, j]
+            T[i, j] = Ia[i, 0] * e0 + Ia[i, 1] * e1 + Ia[i, 2] * e2
+            T[i, 3 + j] = Ia[i, 3] * e0 + Ia[i, 4] * e1 + Ia[i, 5] * e2
+            T[3 + i, 3 + j] = Ia[3 + i, 3] * e0 + Ia[3 + i, 4] * e1 + Ia[3 + i, 5] * e2
+    # T[3:6, 0:3] = B'; then A' and C' in place, upper triangles (column j of A E is read before written)
+    for i in range(3):
+        for j in range(3):
+            T[3 + i, j] = E[0, i] * T[0, 3 + j] + E[1, i] * T[1, 3 + j] + E[2, i] * T[2, 3 + j]
+    for j in range(3):
+        a0 = E[0, 0] * T[0, j] + E[1, 0] * T[1, j] + E[2, 0] * T[2, j]
+        a1 = E[0, 1] * T[0, j] + E[1, 1] * T[1, j] + E[2, 1] * T[2, j]
+        a2 = E[0, 2] * T[0, j] + E[1, 2] * T[1, j] + E[2, 2] * T[2, j]
+        c0 = E[0, 0] * T[3, 3 + j] + E[1, 0] * T[4, 3 + j] + E[2, 0] * T[5, 3 + j]
+        c1 = E[0, 1] * T[3, 3 + j] + E[1, 1] * T[4, 3 + j] + E[2, 1] * T[5, 3 + j]
+        c2 = E[0, 2] * T[3, 3 + j] + E[1, 2] * T[4, 3 + j] + E[2, 2] * T[5, 3 + j]
+        T[0, j], T[1, j], T[2, j] = a0, a1, a2
+        T[3, 3 + j], T[4, 3 + j], T[5, 3 + j] = c0, c1, c2
+    for j in range(3):   # mirror the upper triangles of A' and C'
+        for i in range(j + 1, 3):
+            T[i, j] = T[j, i]
+            T[3 + i, 3 + j] = T[3 + j, 3 + i]
+    r0, r1, r2 = r[0], r[1], r[2]
+    # B'' = B' + r x (columns of C'), into T[0:3, 3:6] (B E is no longer needed)
+    for j in range(3):
+        c0, c1, c2 = T[3, 3 + j], T[4, 3 + j], T[5, 3 + j]
+        T[0, 3 + j] = T[3, j] + (r1 * c2 - r2 * c1)
+        T[1, 3 + j] = T[4, j] + (r2 * c0 - r0 * c2)
+        T[2, 3 + j] = T[5, j] + (r0 * c1 - r1 * c0)
+    # A'' = A' + rx B'^T - B'' rx: entry (i, j) = A'[i, j] + (r x B'[j, :])[i] - (B''[i, :] x r)[j]
+    for i in range(3):
+        for j in range(i, 3):
+            b0, b1, b2 = T[3 + j, 0], T[3 + j, 1], T[3 + j, 2]       # row j of B' = column j of B'^T
+            if i == 0:
+                rb = r1 * b2 - r2 * b1
+            elif i == 1:
+                rb = r2 * b0 - r0 * b2
+            else:
+                rb = r0 * b1 - r1 * b0
+            y0, y1, y2 = T[i, 3], T[i, 4], T[i, 5]                   # row i of B''
+            if j == 0:
+                yr = y1 * r2 - y2 * r1
+            elif j == 1:
+                yr = y2 * r0 - y0 * r2
+            else:
+                yr = y0 * r1 - y1 * r0
+            x = T[i, j] + rb - yr
+            out[i, j] += x
+            if j != i:
+                out[j, i] += x
+    for i in range(3):
+        for j in range(3):
+            x = T[i, 3 + j]
+            out[i, 3 + j] += x
+            out[3 + j, i] += x
+        for j in range(i, 3):
+            x = T[3 + i, 3 + j]
+            out[3 + i, 3 + j] += x
+            if j != i:
+                out[3 + j, 3 + i] += x
 
 
 @njit(cache=True, inline="always")
@@ -137,7 +163,7 @@ def _crf_add(v, h, out):
 
 @njit(cache=True, inline="always")
 def _joint_velocity(E, r, s, qd, v_parent, v, c):
-    """Revolute joint, forward pass: v = X v_parent + S qd, c = v x (S qd) (S = [s; 0])."""
+    """Revolute joint, forward pass: v = X v_parent + vJ, c = v x vJ, with vJ = S qd (S = [s; 0])."""
     _X_motion(E, r, v_parent, v)
     s0, s1, s2 = s[0], s[1], s[2]
     w0, w1, w2, l0, l1, l2 = v[0], v[1], v[2], v[3], v[4], v[5]
@@ -153,39 +179,59 @@ def _joint_velocity(E, r, s, qd, v_parent, v, c):
 
 
 @njit(cache=True, inline="always")
-def _joint_acceleration(E, r, s, a_parent, c, U, u, d, a):
-    """ABA's last pass for a revolute joint: a' = X a_parent + c, qdd = (u - U.a') / d, a = a' + S qdd."""
+def _bias_acceleration(E, r, a_parent, c, a):
+    """a = X a_parent + c: a body's acceleration before its own joint's (FDab.m's a')."""
     _X_motion(E, r, a_parent, a)
     for k in range(6):
         a[k] += c[k]
-    qdd = (u - (U[0] * a[0] + U[1] * a[1] + U[2] * a[2] + U[3] * a[3] + U[4] * a[4] + U[5] * a[5])) / d
+
+
+@njit(cache=True, inline="always")
+def _add_joint_acceleration(s, qdd, a):
+    """a += S qdd for a revolute joint S = [s; 0]."""
     a[0] += s[0] * qdd
     a[1] += s[1] * qdd
     a[2] += s[2] * qdd
+
+
+@njit(cache=True, inline="always")
+def _prescribed_acceleration(E, r, s, a_parent, c, qdd, a):
+    """a = X a_parent + c + S qdd for a joint whose qdd is given: RNEA's forward pass, and the prescribed
+    bodies of hybrid ABA. ABA's last pass is the same step with qdd solved in between (_joint_acceleration)."""
+    _bias_acceleration(E, r, a_parent, c, a)
+    _add_joint_acceleration(s, qdd, a)
+
+
+@njit(cache=True, inline="always")
+def _joint_acceleration(E, r, s, a_parent, c, U, u, d, a):
+    """ABA's last pass for a revolute joint: a' = X a_parent + c, qdd = (u - U.a') / d, a = a' + S qdd."""
+    _bias_acceleration(E, r, a_parent, c, a)
+    qdd = (u - (U[0] * a[0] + U[1] * a[1] + U[2] * a[2] + U[3] * a[3] + U[4] * a[4] + U[5] * a[5])) / d
+    _add_joint_acceleration(s, qdd, a)
     return qdd
 
 
 @njit(cache=True, inline="always")
 def _root_motion(q, v, a, g, E, r, v0, a0):
-    """The free-flyer root: its placement, v0 = vJ and a0 = X0 (-a_grav) + a_root, in Featherstone's
-    [angular; linear] order from Pinocchio's [linear; angular]."""
+    """The free-flyer root: its placement, v0 = vJ and a0 = X0 (-a_grav) + a_root (gravity as a fictitious
+    base acceleration, as ID.m does), both swapped into [angular; linear]."""
     _root_placement(q, E, r)
-    v0[0], v0[1], v0[2], v0[3], v0[4], v0[5] = v[3], v[4], v[5], v[0], v[1], v[2]
+    swap_root(v, v0)
+    swap_root(a, a0)
     for k in range(3):
-        a0[k] = a[3 + k]
-        a0[3 + k] = a[k] - (E[k, 0] * g[0] + E[k, 1] * g[1] + E[k, 2] * g[2])
+        a0[3 + k] -= E[k, 0] * g[0] + E[k, 1] * g[1] + E[k, 2] * g[2]
 
 
 @njit(cache=True, inline="always")
 def _articulated_init(I, v, h, IA, pA):
-    """ABA's first pass for one body: IA = I, pA = v x* I v (h scratch)."""
+    """ABA's first pass for one body: IA = I, pA = v x* I v (h scratch; both zero for a massless link)."""
     for j in range(6):
+        pA[j] = 0.0
         for k in range(6):
             IA[j, k] = I[j, k]
-    _I_times(I, v, h)
-    for k in range(6):
-        pA[k] = 0.0
-    _crf_add(v, h, pA)
+    if I[3, 3] != 0.0:
+        _I_times(I, v, h)
+        _crf_add(v, h, pA)
 
 
 @njit(cache=True, inline="always")
@@ -202,9 +248,11 @@ def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, h, IA_parent, pA_parent)
     """Ia = IA - U U^T / d, pa = pA + Ia c + U u / d (both in place), then added to the parent's:
     IA_p += X^T Ia X, pA_p += X^T pa (FDab.m's backward pass)."""
     inv_d = 1.0 / d
-    for j in range(6):
-        for k in range(6):
-            IA[j, k] -= U[j] * U[k] * inv_d
+    for j in range(6):   # symmetric: on and above the diagonal, mirrored
+        for k in range(j, 6):
+            x = IA[j, k] - U[j] * U[k] * inv_d
+            IA[j, k] = x
+            IA[k, j] = x
     _I_times(IA, c, h)
     for k in range(6):
         pA[k] += h[k] + U[k] * u * inv_d
@@ -214,42 +262,28 @@ def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, h, IA_parent, pA_parent)
 
 @njit(cache=True)
 def rnea(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau):
-    """Inverse dynamics tau = ID(q, v, a) under gravity g (world frame): the paper's Algorithm 1."""
+    """Inverse dynamics tau = ID(q, v, a) under gravity g (world frame): the paper's Algorithm 1 (ID.m)."""
     nb = parent.shape[0]
+    # forward pass: Xup, v, a and the body forces f = I a + v x* I v, root to leaves
     _root_motion(q, v, a, g, E[0], r[0], vb[0], ab[0])
     for i in range(nb):
         if i > 0:
-            _joint_placement(axis[i], E_tree[i], r_tree[i], q[6 + i], E[i], r[i])
+            _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
             p = parent[i]
-            _X_motion(E[i], r[i], vb[p], vb[i])
-            _X_motion(E[i], r[i], ab[p], ab[i])
-            qd, qdd = v[5 + i], a[5 + i]
-            s0, s1, s2 = axis[i, 0], axis[i, 1], axis[i, 2]
-            # a += S qdd + v x (S qd)
-            w0, w1, w2, l0, l1, l2 = vb[i, 0], vb[i, 1], vb[i, 2], vb[i, 3], vb[i, 4], vb[i, 5]
-            ab[i, 0] += s0 * qdd + qd * (w1 * s2 - w2 * s1)
-            ab[i, 1] += s1 * qdd + qd * (w2 * s0 - w0 * s2)
-            ab[i, 2] += s2 * qdd + qd * (w0 * s1 - w1 * s0)
-            ab[i, 3] += qd * (l1 * s2 - l2 * s1)
-            ab[i, 4] += qd * (l2 * s0 - l0 * s2)
-            ab[i, 5] += qd * (l0 * s1 - l1 * s0)
-            vb[i, 0] += s0 * qd
-            vb[i, 1] += s1 * qd
-            vb[i, 2] += s2 * qd
-        # f = I a + v x* I v (zero for the massless links between a bone's two revolutes)
-        if I[i, 3, 3] == 0.0:
+            _joint_velocity(E[i], r[i], axis[i], v[idx_v(i)], vb[p], vb[i], h)   # h = c
+            _prescribed_acceleration(E[i], r[i], axis[i], ab[p], h, a[idx_v(i)], ab[i])
+        if I[i, 3, 3] == 0.0:   # the massless links between a bone's two revolutes
             for k in range(6):
                 fb[i, k] = 0.0
             continue
         _I_times(I[i], ab[i], fb[i])
         _I_times(I[i], vb[i], h)
         _crf_add(vb[i], h, fb[i])
+    # backward pass: tau = S^T f, f_parent += X^T f, leaves to root
     for i in range(nb - 1, 0, -1):
-        tau[5 + i] = axis[i, 0] * fb[i, 0] + axis[i, 1] * fb[i, 1] + axis[i, 2] * fb[i, 2]
+        tau[idx_v(i)] = axis[i, 0] * fb[i, 0] + axis[i, 1] * fb[i, 1] + axis[i, 2] * fb[i, 2]
         _XT_force_add(E[i], r[i], fb[i], fb[parent[i]])
-    for k in range(3):
-        tau[k] = fb[0, 3 + k]
-        tau[3 + k] = fb[0, k]
+    swap_root(fb[0], tau)
     return tau
 
 
@@ -258,32 +292,32 @@ def aba(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d
     """Forward dynamics qdd = FD(q, v, tau) under gravity g: the articulated-body algorithm (the paper's
     Algorithm 2; FDab.m), with the free-flyer root solved as a 6x6 articulated inertia."""
     nb = parent.shape[0]
-    # pass 1: velocities, velocity-product accelerations c, bias forces pA
+    # forward pass: Xup, v, c and the rigid-body IA = I, pA = v x* I v, root to leaves
     _root_placement(q, E[0], r[0])
-    vb[0, 0], vb[0, 1], vb[0, 2], vb[0, 3], vb[0, 4], vb[0, 5] = v[3], v[4], v[5], v[0], v[1], v[2]
+    swap_root(v, vb[0])
     for i in range(nb):
         for k in range(6):
             c[i, k] = 0.0
         if i > 0:
-            _joint_placement(axis[i], E_tree[i], r_tree[i], q[6 + i], E[i], r[i])
-            _joint_velocity(E[i], r[i], axis[i], v[5 + i], vb[parent[i]], vb[i], c[i])
+            _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
+            _joint_velocity(E[i], r[i], axis[i], v[idx_v(i)], vb[parent[i]], vb[i], c[i])
         _articulated_init(I[i], vb[i], h, IA[i], pA[i])
-    # pass 2: articulated inertias and bias forces, leaves to root
+    # backward pass: U, d, u, and IA, pA carried to the parent, leaves to root
     for i in range(nb - 1, 0, -1):
-        d[i], u[i] = _joint_projection(axis[i], tau[5 + i], IA[i], pA[i], U[i])
+        d[i], u[i] = _joint_projection(axis[i], tau[idx_v(i)], IA[i], pA[i], U[i])
         _articulated_to_parent(E[i], r[i], c[i], U[i], u[i], d[i], IA[i], pA[i], T, h, IA[parent[i]],
                                pA[parent[i]])
     # root: IA0 a0 = f0 - pA0 with f0 the applied root wrench, a0 its total acceleration (gravity folded)
-    for k in range(3):
-        h[k] = tau[3 + k] - pA[0, k]
-        h[3 + k] = tau[k] - pA[0, 3 + k]
+    swap_root(tau, h)
+    for k in range(6):
+        h[k] -= pA[0, k]
     _solve6(IA[0], h, L, ab[0])
+    swap_root(ab[0], qdd)
     for k in range(3):
-        qdd[k] = ab[0, 3 + k] + (E[0, k, 0] * g[0] + E[0, k, 1] * g[1] + E[0, k, 2] * g[2])
-        qdd[3 + k] = ab[0, k]
-    # pass 3: accelerations, root to leaves
+        qdd[k] += E[0, k, 0] * g[0] + E[0, k, 1] * g[1] + E[0, k, 2] * g[2]
+    # forward pass: qdd and a, root to leaves
     for i in range(1, nb):
-        qdd[5 + i] = _joint_acceleration(E[i], r[i], axis[i], ab[parent[i]], c[i], U[i], u[i], d[i], ab[i])
+        qdd[idx_v(i)] = _joint_acceleration(E[i], r[i], axis[i], ab[parent[i]], c[i], U[i], u[i], d[i], ab[i])
     return qdd
 
 
@@ -321,7 +355,7 @@ def placements(parent, axis, E_tree, r_tree, q, E, r, oR, op):
         for k in range(3):
             oR[0, j, k] = E[0, k, j]
     for i in range(1, parent.shape[0]):
-        _joint_placement(axis[i], E_tree[i], r_tree[i], q[6 + i], E[i], r[i])
+        _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
         p = parent[i]
         for j in range(3):
             op[i, j] = op[p, j] + oR[p, j, 0] * r[i, 0] + oR[p, j, 1] * r[i, 1] + oR[p, j, 2] * r[i, 2]
@@ -350,19 +384,20 @@ def crba(parent, axis, E_tree, r_tree, I, q, E, r, IC, T, h, M):
     nb = parent.shape[0]
     _root_placement(q, E[0], r[0])
     for i in range(1, nb):
-        _joint_placement(axis[i], E_tree[i], r_tree[i], q[6 + i], E[i], r[i])
+        _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
+    # composite inertias IC, leaves to root
     for i in range(nb):
         for j in range(6):
             for k in range(6):
                 IC[i, j, k] = I[i, j, k]
     for i in range(nb - 1, 0, -1):
         _XT_inertia_X_add(E[i], r[i], IC[i], T, IC[parent[i]])
-    # Pinocchio's free-flyer DOF k is Featherstone's component pm(k): [linear; angular] vs [angular; linear]
+    # M = S^T IC S: the root block, then each joint's column up its path to the root
     for a in range(6):
         for b in range(6):
-            M[a, b] = IC[0, (a + 3) % 6, (b + 3) % 6]
+            M[a, b] = IC[0, root_component(a), root_component(b)]
     for i in range(1, nb):
-        iv = 5 + i
+        iv = idx_v(i)
         for k in range(6):
             h[k] = IC[i, k, 0] * axis[i, 0] + IC[i, k, 1] * axis[i, 1] + IC[i, k, 2] * axis[i, 2]
         M[iv, iv] = axis[i, 0] * h[0] + axis[i, 1] * h[1] + axis[i, 2] * h[2]
@@ -375,14 +410,14 @@ def crba(parent, axis, E_tree, r_tree, I, q, E, r, IC, T, h, M):
                 h[k] = T[0, k]
             j = parent[j]
             Mji = axis[j, 0] * h[0] + axis[j, 1] * h[1] + axis[j, 2] * h[2]
-            M[5 + j, iv] = Mji
-            M[iv, 5 + j] = Mji
+            M[idx_v(j), iv] = Mji
+            M[iv, idx_v(j)] = Mji
         for k in range(6):
             T[0, k] = 0.0
         _XT_force_add(E[j], r[j], h, T[0])
         for a in range(6):
-            M[a, iv] = T[0, (a + 3) % 6]
-            M[iv, a] = T[0, (a + 3) % 6]
+            M[a, iv] = T[0, root_component(a)]
+            M[iv, a] = T[0, root_component(a)]
     return M
 
 
@@ -418,11 +453,11 @@ def momentum(parent, axis, E_tree, r_tree, I, body_mass, body_com, q, v, E, r, o
     """Whole-body spatial momentum [angular about the world origin; linear] in world coordinates into
     out[0:6], the whole-body centre of mass into out[6:9]; returns the kinetic energy."""
     placements(parent, axis, E_tree, r_tree, q, E, r, oR, op)
-    vb[0, 0], vb[0, 1], vb[0, 2], vb[0, 3], vb[0, 4], vb[0, 5] = v[3], v[4], v[5], v[0], v[1], v[2]
+    swap_root(v, vb[0])
     for i in range(1, parent.shape[0]):
         _X_motion(E[i], r[i], vb[parent[i]], vb[i])
         for k in range(3):
-            vb[i, k] += axis[i, k] * v[5 + i]
+            vb[i, k] += axis[i, k] * v[idx_v(i)]
     for k in range(9):
         out[k] = 0.0
     energy = 0.0
@@ -483,10 +518,47 @@ def first_invalid(q, x1, x2, g, quat_tol):
     return -1
 
 
+@njit(cache=True, inline="always")
+def _first_misshapen(nb, q, x1, x2, g):
+    """-1 if q is (nq,), x1 and x2 (nv,) and g (3,) for nb bodies, else 5 * 10**6 + the first bad one's
+    argument number (first_invalid's numbering)."""
+    if q.shape[0] != idx_q(nb - 1) + 1:
+        return 5000000
+    if x1.shape[0] != idx_v(nb - 1) + 1:
+        return 5000001
+    if x2.shape[0] != idx_v(nb - 1) + 1:
+        return 5000002
+    if g.shape[0] != 3:
+        return 5000003
+    return -1
+
+
+def _array(ndim, dtype=types.float64, readonly=False):
+    return types.Array(dtype, ndim, "C", readonly=readonly)
+
+
+# The one signature of each checked entry point: exactly the arrays Model (read-only) and Data hold, and
+# C-contiguous writable float64 vectors. dynamics.api compiles (or loads) just these and then refuses any
+# other: a list, ints or a strided view is a TypeError at the call, which it converts or names, never a new
+# compilation mid-stream. (Compiled on first use, not at import, so importing stays cheap.)
+_MODEL = (_array(1, types.int64, True), _array(2, readonly=True), _array(3, readonly=True),
+          _array(2, readonly=True), _array(3, readonly=True))
+_VEC = _array(1)
+_STATE = (_VEC, _VEC, _VEC, _VEC)   # q, v, a or tau, gravity
+_RNEA_DATA = (_array(3), _array(2), _array(2), _array(2), _array(2), _VEC, _VEC)
+_ABA_DATA = (_array(3), _array(2), _array(2), _array(2), _array(3), _array(2), _array(2), _VEC, _VEC,
+             _array(2), _array(2), _array(2), _VEC, _VEC)
+RNEA_CHECKED_SIG = types.int64(*_MODEL, *_STATE, *_RNEA_DATA, types.float64)
+ABA_CHECKED_SIG = types.int64(*_MODEL, *_STATE, *_ABA_DATA, types.float64)
+
+
 @njit(cache=True)
 def rnea_checked(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau, quat_tol):
-    """rnea after first_invalid, in one compiled call; returns first_invalid's code (-1: tau is valid)."""
-    code = first_invalid(q, v, a, g, quat_tol)
+    """rnea after the shape and value checks, in one compiled call; returns -1 (tau is valid) or the code
+    of the first bad argument (_first_misshapen, then first_invalid)."""
+    code = _first_misshapen(parent.shape[0], q, v, a, g)
+    if code < 0:
+        code = first_invalid(q, v, a, g, quat_tol)
     if code < 0:
         rnea(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau)
     return code
@@ -495,8 +567,11 @@ def rnea_checked(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, 
 @njit(cache=True)
 def aba_checked(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d, u, ab, T, L, h, qdd,
                 quat_tol):
-    """aba after first_invalid, in one compiled call; returns first_invalid's code (-1: qdd is valid)."""
-    code = first_invalid(q, v, tau, g, quat_tol)
+    """aba after the shape and value checks, in one compiled call; returns -1 (qdd is valid) or the code
+    of the first bad argument."""
+    code = _first_misshapen(parent.shape[0], q, v, tau, g)
+    if code < 0:
+        code = first_invalid(q, v, tau, g, quat_tol)
     if code < 0:
         aba(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d, u, ab, T, L, h, qdd)
     return code
@@ -513,34 +588,28 @@ def aba_hybrid(parent, axis, E_tree, r_tree, I, q, v, a, tau, sim, g, E, r, vb, 
     _root_motion(q, v, a, g, E[0], r[0], vb[0], ab[0])
     for k in range(6):
         qdd[k] = a[k]
-    # pass 1: velocities; accelerations of prescribed bodies; bias terms of simulated ones
+    # forward pass: Xup, v, c; a of the prescribed bodies, IA = I and pA of the simulated ones
     for i in range(1, nb):
-        _joint_placement(axis[i], E_tree[i], r_tree[i], q[6 + i], E[i], r[i])
+        _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
         p = parent[i]
-        _joint_velocity(E[i], r[i], axis[i], v[5 + i], vb[p], vb[i], c[i])
-        s0, s1, s2 = axis[i, 0], axis[i, 1], axis[i, 2]
+        _joint_velocity(E[i], r[i], axis[i], v[idx_v(i)], vb[p], vb[i], c[i])
         if sim[i]:
             _articulated_init(I[i], vb[i], h, IA[i], pA[i])
         else:
-            _X_motion(E[i], r[i], ab[p], ab[i])
-            acc = a[5 + i]
-            qdd[5 + i] = acc
-            for k in range(6):
-                ab[i, k] += c[i, k]
-            ab[i, 0] += s0 * acc
-            ab[i, 1] += s1 * acc
-            ab[i, 2] += s2 * acc
-    # pass 2: articulated inertias within the simulated sub-trees, leaves to their bases
+            qdd[idx_v(i)] = a[idx_v(i)]
+            _prescribed_acceleration(E[i], r[i], axis[i], ab[p], c[i], a[idx_v(i)], ab[i])
+    # backward pass: U, d, u within the simulated sub-trees, IA and pA carried to simulated parents only
     for i in range(nb - 1, 0, -1):
         if not sim[i]:
             continue
-        d[i], u[i] = _joint_projection(axis[i], tau[5 + i], IA[i], pA[i], U[i])
+        d[i], u[i] = _joint_projection(axis[i], tau[idx_v(i)], IA[i], pA[i], U[i])
         p = parent[i]
         if p > 0 and sim[p]:
             _articulated_to_parent(E[i], r[i], c[i], U[i], u[i], d[i], IA[i], pA[i], T, h, IA[p], pA[p])
-    # pass 3: accelerations of the simulated bodies from their (prescribed or simulated) parents
+    # forward pass: qdd and a of the simulated bodies from their (prescribed or simulated) parents
     for i in range(1, nb):
         if not sim[i]:
             continue
-        qdd[5 + i] = _joint_acceleration(E[i], r[i], axis[i], ab[parent[i]], c[i], U[i], u[i], d[i], ab[i])
+        qdd[idx_v(i)] = _joint_acceleration(E[i], r[i], axis[i], ab[parent[i]], c[i], U[i], u[i], d[i],
+                                            ab[i])
     return qdd

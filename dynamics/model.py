@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import anthropometry as anthro
+from .dofs import ROOT_NQ, ROOT_NV, idx_v
 from .layouts import Layout, get_layout
 
 INERTIAS = ("de_leva", "cylinder")
@@ -44,11 +45,11 @@ class Model:
 
     @property
     def nq(self) -> int:
-        return 7 + self.nb - 1
+        return ROOT_NQ + self.nb - 1
 
     @property
     def nv(self) -> int:
-        return 6 + self.nb - 1
+        return ROOT_NV + self.nb - 1
 
     def body_name(self, i: int) -> str:
         name = self.layout.names[self.body_joint[i]]
@@ -60,7 +61,7 @@ class Model:
         i = int(self.joint_body[k])
         if i <= 0:
             raise ValueError(f"joint {joint!r} has no bone in this model")
-        return 6 + i - 2, 6 + i - 1
+        return int(idx_v(i - 1)), int(idx_v(i))
 
     def neutral(self) -> np.ndarray:
         """The rest configuration q0: root at the origin, identity orientation, all angles zero."""
@@ -97,10 +98,18 @@ class Data:
         self.op = np.zeros((nb, 3))       # body origin in the world
         self.joints = np.zeros((nj, 3))   # joint positions in the world, layout order
         # Kernel argument tuples, built once so a call costs one unpacking, not twenty attribute lookups.
-        self.model_args = (model.parent, model.axis, model.E_tree, model.r_tree, model.I)
+        # Read-only views: the checked kernels are compiled for read-only Model arrays.
+        self.model_args = tuple(_read_only(x) for x in (model.parent, model.axis, model.E_tree, model.r_tree,
+                                                        model.I))
         self.rnea_args = (self.E, self.r, self.v, self.a, self.f, self.h, self.tau)
         self.aba_args = (self.E, self.r, self.v, self.c, self.IA, self.pA, self.U, self.d, self.u, self.a,
                          self.T, self.L, self.h, self.qdd)
+
+
+def _read_only(x: np.ndarray) -> np.ndarray:
+    view = x.view()
+    view.flags.writeable = False
+    return view
 
 
 def body_model(layout: str | Layout, height_m: float, mass_kg: float, *, sex: str = "male",
