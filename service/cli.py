@@ -293,6 +293,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if (sys.argv[1:] if argv is None else argv)[:1] in (["serve"], ["demo"]):
+        # before numpy starts its threads: a stop signal must reach only the daemon's signal thread
+        import signal
+
+        signal.pthread_sigmask(signal.SIG_BLOCK, (signal.SIGTERM, signal.SIGINT, signal.SIGHUP))
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)

@@ -3,12 +3,13 @@ a protocol-v1 message on physkel/<sensor>/frames at once (no hand-over between t
 would add a thread wake-up to every frame's latency); the main thread publishes status at ~1 Hz and
 waits for SIGTERM, SIGINT or SIGHUP, the only things that stop the daemon (SIGHUP stops it too: there is
 no reload; a supervisor restarts it with the new configuration). `serve` takes those signals before
-anything else, so a stop during the first start-up (opening the source, compiling the kernels) is a clean
-exit 0 with the "stopped" log too. A liveliness token and an info queryable say who is serving what; both
+anything else, in a thread of their own, so a stop during the first start-up (opening the source,
+compiling the kernels) is a prompt exit 0 with the "stopped" log too. A liveliness token and an info queryable say who is serving what; both
 show paths by their names only. A replay that fails ends the stream: only a live sensor is reopened."""
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
 import time
@@ -30,29 +31,32 @@ RETRY = (0.5, 5.0)    # s: first and longest wait before reopening a lost sensor
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
 
 
-class Stopped(BaseException):
-    """A stop signal during start-up (raised from the handler: compiling cannot be waited out)."""
-
-
 def serve(config: dict) -> int:
-    """The daemon from the command line: stop signals taken at once, then start-up, then `run`."""
-    daemon = None
+    """The daemon from the command line: stop signals taken at once, then start-up, then `run`.
 
-    def on_signal(signum, _frame) -> None:
-        if daemon is None:
-            raise Stopped(signal.Signals(signum).name)
-        daemon.stop_event.set()
+    The signals are blocked in every thread and taken by one thread of their own (sigwait), because a
+    Python handler runs only between bytecodes of the main thread, and the first start-up spends tens of
+    seconds inside LLVM compiling kernels: a stop then would wait for the compiler. During start-up the
+    signal thread logs "stopped" and ends the process at once (exit 0); afterwards it sets the stop event."""
+    started: list[Daemon] = []
 
-    for sig in STOP_SIGNALS:
-        signal.signal(sig, on_signal)
+    def take_signals() -> None:
+        while True:
+            signum = signal.sigwait(STOP_SIGNALS)
+            if not started:
+                log.info("stopped", extra={"event": "stopped", "frames": 0, "signal": signal.Signals(signum).name,
+                                           "during": "start-up"})
+                for handler in logging.getLogger().handlers:
+                    handler.flush()
+                os._exit(0)
+            started[0].stop_event.set()
+
+    signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    threading.Thread(target=take_signals, name="signals", daemon=True).start()
     log.info("starting", extra={"event": "starting", "sensor": config["sensor"]["id"],
                                 "source": public_config(config)["sensor"]["source"]})
-    try:
-        daemon = Daemon(config)
-    except Stopped as e:
-        log.info("stopped", extra={"event": "stopped", "frames": 0, "signal": str(e), "during": "start-up"})
-        return 0
-    return daemon.run()
+    started.append(Daemon(config))
+    return started[0].run()
 
 
 def open_source(spec: str):
