@@ -1,8 +1,12 @@
 """Microseconds per body-frame of the whole online step (IK, causal derivatives, RNEA, detector, repair,
 FK, output) on a corrupted real clip, next to Pinocchio's RNEA on the same model in the same run; and the
-time of a frame with 6 bodies.
+time of a frame with 6 bodies. With --stages, the microseconds of each compiled stage of the step
+(called one by one from Python, less the cost of an empty call), and of the Python around the kernel.
 
-    python benchmarks/pipeline.py [--frames 3000]
+    python benchmarks/pipeline.py [--frames 3000] [--stages]
+
+Times are this thread's CPU time (time.thread_time), for Pinocchio as for physkel: on a machine shared
+with other work, time spent waiting for a core counts for neither.
 """
 from __future__ import annotations
 
@@ -14,12 +18,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 sys.path[0] = str(Path(__file__).resolve().parents[1])   # the checkout, for the benchmarks.* helpers
 
 import pinocchio as pin   # noqa: E402
 
 from physkel.drivers.files import read_recording   # noqa: E402
+from physkel.dynamics import online_step as K   # noqa: E402
 from physkel.dynamics.frames import REPAIRED, Body, Frame   # noqa: E402
 from physkel.dynamics.online import OnlineSettings, Pipeline   # noqa: E402
 from physkel.dynamics.urdf import to_urdf   # noqa: E402
@@ -50,18 +56,117 @@ def corrupted_frames(n: int, bodies: int, seed: int = 0, spikes: float = 0.05) -
 def best(fn, repeat: int) -> float:
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(time.thread_time() - t0)
     return min(times)
+
+
+STAGES = ("sanitise", "restart", "measure", "measured_torques", "detect", "attribute", "learn", "advance_modes",
+          "simulate", "blend", "publish")
+
+
+@njit
+def _empty(s, P, trk, t):
+    return 0
+
+
+def stage_profile(frames: list[Frame]) -> None:
+    """Each stage's mean time per body-frame, by running `step`'s stages one by one (checked against the
+    compiled step: the same outputs), and the whole step with and without Pipeline.step around it."""
+    def calibrated():
+        pipe = Pipeline(OnlineSettings())
+        for f in frames[:60]:
+            pipe.step(f)
+        return pipe, pipe.bodies[0]
+    inputs = [(f.bodies[0].positions, f.bodies[0].state, f.t) for f in frames[60:]]
+    pipe, body = calibrated()
+    s = body.kernel
+    call = {name: getattr(K, name) for name in STAGES}
+    spent = {name: [] for name in STAGES}
+    clock = time.perf_counter_ns     # per call: thread_time's system call would cost more than some stages
+    empty = []
+    staged = []
+    for P, trk, t in inputs:
+        c0 = clock()
+        _empty(s, P, trk, t)
+        empty.append(clock() - c0)
+        c0 = clock()
+        call["sanitise"](s, P, trk)
+        c1 = clock()
+        status = call["restart"](s, t)
+        c2 = clock()
+        spent["sanitise"].append(c1 - c0)
+        spent["restart"].append(c2 - c1)
+        if status != K.DUPLICATE:
+            c0 = clock()
+            judged = call["measure"](s, t)
+            c1 = clock()
+            call["measured_torques"](s, judged)
+            c2 = clock()
+            flagged = call["detect"](s, judged)
+            c3 = clock()
+            if flagged:
+                call["attribute"](s)
+            c4 = clock()
+            call["learn"](s, t, judged)
+            c5 = clock()
+            call["advance_modes"](s, t)
+            c6 = clock()
+            call["simulate"](s, t, judged)
+            c7 = clock()
+            call["blend"](s, t)
+            c8 = clock()
+            call["publish"](s, trk)
+            c9 = clock()
+            for name, a, b in zip(STAGES[2:], (c0, c1, c2, c3, c4, c5, c6, c7, c8), (c1, c2, c3, c4, c5, c6, c7, c8, c9)):
+                spent[name].append(b - a)
+        staged.append(body.out[0].copy())
+    pipe, body = calibrated()
+    for (P, trk, t), want in zip(inputs, staged):
+        K.step(body.kernel, P, trk, t)
+        assert np.array_equal(body.out[0], want), "the stages run here are not the compiled step's"
+    n = len(inputs)
+
+    def mean(ns):       # of the calls, less the slowest 2% (preempted by the machine's other work)
+        ns = np.sort(ns)[:max(1, int(len(ns) * 0.98))]
+        return float(ns.mean()) * 1e-3
+    overhead = float(np.median(empty)) * 1e-3
+    print(f"stages of the online step, us per body-frame, the slowest 2% of calls left out (an empty call, "
+          f"{overhead:.2f} us, taken off each):")
+    total = 0.0
+    for name in STAGES:
+        us = max(mean(spent[name]) - overhead, 0.0) * len(spent[name]) / n   # attribute runs on some frames
+        total += us
+        print(f"  {name:17s} {us:6.2f}")
+    print(f"  {'sum':17s} {total:6.2f}")
+
+    def timed(kind):
+        pipe, b = calibrated()
+        t0 = time.thread_time()
+        if kind == "compiled step alone":
+            for P, trk, t in inputs:
+                b._run(b.kernel, P, trk, t)
+        elif kind == "BodyState.step":
+            for f in frames[60:]:
+                b.step(f.t, f.bodies[0])
+        else:
+            for f in frames[60:]:
+                pipe.step(f)
+        return (time.thread_time() - t0) / n
+    for kind in ("compiled step alone", "BodyState.step", "Pipeline.step"):
+        print(f"  {kind:17s} {min(timed(kind) for _ in range(3)) * 1e6:6.2f}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=3000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--stages", action="store_true", help="also time each stage of the step")
     args = ap.parse_args()
     one = corrupted_frames(args.frames, 1)
+    if args.stages:
+        stage_profile(one)
     calm = corrupted_frames(args.frames, 1, spikes=0.0)
     six = corrupted_frames(args.frames // 3, 6)
 
@@ -69,9 +174,9 @@ def main() -> None:
         pipe = Pipeline(OnlineSettings())
         for f in frames[:60]:           # calibration and window warm-up are not the steady state
             pipe.step(f)
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         out = [pipe.step(f) for f in frames[60:]]
-        elapsed = (time.perf_counter() - t0) / (len(frames) - 60)
+        elapsed = (time.thread_time() - t0) / (len(frames) - 60)
         return elapsed, float(np.mean([(b.state == REPAIRED).mean() for f in out for b in f.bodies]))
 
     run(one[:200])                      # compile / load kernels

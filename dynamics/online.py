@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .frames import (CAUSE_MISSING, HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, TRACKED, VALID, Body, CorrectedBody,
@@ -27,6 +28,8 @@ from .swaps import hip_pair, leg_pairs
 log = logging.getLogger("physkel.pipeline")
 
 WINDOW_CAPACITY = 512   # frames a rolling window can hold (2 s at 30 Hz needs 60)
+# what a frame's arrays must be to go to the kernel as they are (else they are converted first)
+_F8, _U1, _P_STRIDES, _S_STRIDES = np.dtype(np.float64), np.dtype(np.uint8), (24, 8), (1,)
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,16 @@ class OnlineSettings:
         return v
 
 
+def _entry_point(kernel: BodyKernel):
+    """online_step.step compiled (or loaded from the cache) for a body's kernel and the frame arrays
+    BodyState.step passes, as its bare entry point: calling it skips the dispatcher's resolution of the
+    argument types (about 0.7 us of a step), which is safe because those types are fixed here."""
+    sig = (numba.typeof(kernel), numba.float64[:, ::1], numba.uint8[::1], numba.float64)
+    if sig not in K.step.overloads:
+        K.step.compile(sig)
+    return K.step.overloads[sig].entry_point
+
+
 def usable(P: np.ndarray, S: np.ndarray) -> np.ndarray:
     """Joints with data: finite, within SANE_RANGE of the sensor, and not NOT_TRACKED (as the kernel)."""
     with np.errstate(invalid="ignore"):
@@ -84,8 +97,14 @@ class BodyState:
         self.calib_S: list[np.ndarray] = []
         self.last_seen = -np.inf
         self.last_good = np.zeros((layout.n_joints, 3))   # hold-last for joints missing while calibrating
+        J = layout.n_joints
+        # what is published (the kernel writes these once it runs): joints, raw input, states, torques, the
+        # torque thresholds of the last frame (0: not judged) and the cause bits
+        self.out = (np.zeros((J, 3), np.float32), np.zeros((J, 3), np.float32), np.zeros(J, np.uint8),
+                    np.zeros(J, np.float32), np.zeros(J, np.float32), np.zeros(J, np.uint8))
         self.kernel: BodyKernel | None = None
-        self.threshold = np.zeros(layout.n_joints)   # torque thresholds of the last frame (0: not judged)
+        self._P_shape, self._S_shape = (J, 3), (J,)
+        self._run = None    # the compiled step's entry point, once the kernel exists
         self.model = None
         self.orientation = Orientation(layout)
 
@@ -112,7 +131,7 @@ class BodyState:
         ext_joint, ext_anchor, ext_hand, ext_length = extremity_plan(model, lengths)
         sizes = dict(J=J, nq=model.nq, nv=model.nv, nb=model.nb, bones=len(p.bone_joint), pelvis=len(p.pelvis),
                      pairs=len(swap_pairs), ext=len(ext_joint), window=WINDOW_CAPACITY, cfg=K.N_CFG)
-        self.kernel, arrays = allocate(
+        self.kernel, self.arrays = allocate(
             sizes, parent=model.parent, axis=model.axis, E_tree=model.E_tree, r_tree=model.r_tree, I=model.I,
             joint_body=model.joint_body, joint_offset=model.joint_offset, bone_joint=p.bone_joint,
             bone_parent=p.bone_parent, parent_frame=p.parent_frame, a1=p.a1, a2=p.a2, d0=p.d0, pelvis=p.pelvis,
@@ -120,10 +139,9 @@ class BodyState:
             modelled=modelled, swap_pairs=swap_pairs, hips=hip_pair(lay), ext_joint=ext_joint,
             ext_anchor=ext_anchor, ext_hand=ext_hand, ext_length=ext_length, cfg=s.vector(),
             g=np.asarray(gravity, dtype=np.float64), floor=self._floors(model, Data(model)), q_sim=model.neutral(),
-            q_out=model.neutral())
-        self.joints, self.out_state, self.out_torque, self.q_out = (arrays["joints_out"], arrays["state_out"],
-                                                                    arrays["torque_out"], arrays["q_out"])
-        self.threshold, self.cause = arrays["threshold_out"], arrays["cause_out"]
+            q_out=model.neutral(), joints32=self.out[0], raw32=self.out[1], state_out=self.out[2],
+            torque32=self.out[3], threshold32=self.out[4], cause_out=self.out[5])
+        self.q_out, self.joints = self.arrays["q_out"], self.arrays["joints_out"]   # float64
 
     def _floors(self, model, data) -> np.ndarray:
         """Lowest thresholds (2J,): torque, torque_floor times the static load of each bone (g times the
@@ -146,23 +164,29 @@ class BodyState:
         floors[J + lay.root] = self.settings.accel_floor / 3.0
         return floors
 
-    def _passthrough(self, P: np.ndarray, S: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """While calibrating: the measurement, with missing joints held where they were last seen."""
+    def _passthrough(self, P: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """While calibrating: the measurement, with missing joints held where they were last seen. Returns
+        the usable joints."""
         good = usable(P, S)
         self.last_good[good] = P[good]
-        state = np.where(good, np.where(S == INFERRED, INFERRED_VALID, VALID), HELD).astype(np.uint8)
-        return self.last_good.copy(), state, np.zeros(len(P)), np.where(good, 0, CAUSE_MISSING).astype(np.uint8)
+        joints, raw, state, torque, _, cause = self.out
+        joints[:] = self.last_good
+        raw[:] = P
+        state[:] = np.where(good, np.where(S == INFERRED, INFERRED_VALID, VALID), HELD)
+        torque[:] = 0.0
+        cause[:] = np.where(good, 0, CAUSE_MISSING)
+        return good
 
     def step(self, t: float, body: Body, sensor_gravity: np.ndarray | None = None
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(joints, states, torques, causes) of this body at time t (arrays reused by the next call)."""
-        J = self.layout.n_joints
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Publishable joints (J, 3), raw input (J, 3) (both float32), states (J,), torques and torque
+        thresholds (J,) float32 and causes (J,) of this frame, in buffers the next step overwrites (copy
+        them to keep them); the orientations are in self.orientation.out."""
         P, S = body.positions, body.state
-        if not (type(P) is np.ndarray and P.dtype == np.float64 and P.shape == (J, 3) and P.flags.c_contiguous):
-            P = np.ascontiguousarray(np.asarray(P, dtype=np.float64).reshape(J, 3))
-        if not (type(S) is np.ndarray and S.dtype == np.uint8 and S.shape == (J,) and S.flags.c_contiguous):
-            S = np.ascontiguousarray(np.asarray(S, dtype=np.uint8).reshape(J))
+        if not (P.__class__ is np.ndarray and P.dtype is _F8 and P.strides == _P_STRIDES and P.shape == self._P_shape):
+            P = np.ascontiguousarray(np.asarray(P, dtype=np.float64).reshape(self._P_shape))
+        if not (S.__class__ is np.ndarray and S.dtype is _U1 and S.strides == _S_STRIDES and S.shape == self._S_shape):
+            S = np.ascontiguousarray(np.asarray(S, dtype=np.uint8).reshape(self._S_shape))
         self.last_seen = t
         if self.kernel is None:
             good = usable(P, S)
@@ -171,12 +195,15 @@ class BodyState:
                 self.calib_S.append(np.where(good, S, NOT_TRACKED).astype(np.uint8))
             if len(self.calib_P) >= self.settings.calibration:
                 self._build(sensor_gravity)
-            joints, state, torque, cause = self._passthrough(P, S)
-            self.orientation.measured(P, usable(P, S), joints)
-            return joints, state, torque, cause
-        K.step(self.kernel, P, S, float(t))
-        self.orientation.pose(self.q_out, self.joints)
-        return self.joints, self.out_state, self.out_torque, self.cause
+            self.orientation.measured(P, self._passthrough(P, S), self.last_good)
+        else:
+            if self._run is None:
+                self._run = _entry_point(self.kernel)
+                self.out[2][:] = 0       # the kernel's own states and causes start at zero, not at what
+                self.out[5][:] = 0       # the last calibration frame published through the same buffers
+            self._run(self.kernel, P, S, float(t))
+            self.orientation.pose(self.q_out, self.joints)
+        return self.out
 
 
 class Pipeline:
@@ -199,14 +226,13 @@ class Pipeline:
             if state is None:
                 state = self.bodies[body.id] = BodyState(self.layout, body.id, self.settings)
             try:
-                joints, st, torque, cause = state.step(frame.t, body, self.sensor_gravity)
+                joints, raw, st, torque, threshold, cause = state.step(frame.t, body, self.sensor_gravity)
             except Exception:     # noqa: BLE001 - the sensor loop must go on; the body starts over
                 log.exception("body %s: step failed at t=%.3f; restarting its state", body.id, frame.t)
                 state = self.bodies[body.id] = BodyState(self.layout, body.id, self.settings)
-                joints, st, torque, cause = state.step(frame.t, body, self.sensor_gravity)
-            out.append(CorrectedBody(body.id, joints.astype(np.float32), np.asarray(body.positions, np.float32),
-                                     st.copy(), torque.astype(np.float32), np.asarray(body.state, np.uint8),
-                                     threshold=state.threshold.astype(np.float32),
+                joints, raw, st, torque, threshold, cause = state.step(frame.t, body, self.sensor_gravity)
+            out.append(CorrectedBody(body.id, joints.copy(), raw.copy(), st.copy(), torque.copy(),
+                                     np.asarray(body.state, np.uint8), threshold=threshold.copy(),
                                      orient=state.orientation.out.astype(np.float32), cause=cause.copy()))
         for bid in [b for b, s in self.bodies.items() if frame.t - s.last_seen > self.settings.forget]:
             del self.bodies[bid]

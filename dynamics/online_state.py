@@ -20,7 +20,7 @@ from .numba_cache import configure
 
 configure()
 
-F8, I8, U1, B1 = np.float64, np.int64, np.uint8, np.bool_
+F8, F4, I8, U1, B1 = np.float64, np.float32, np.int64, np.uint8, np.bool_
 
 # roles: what the caller gives (the model, its plan, the settings) and what starts at zero unless an
 # initial value is given (state kept between frames, scratch overwritten within one)
@@ -118,6 +118,10 @@ FIELDS = (
     Field("threshold_out", ("J",), F8, STATE, "torque threshold each joint was judged against (0: not judged)"),
     Field("cause_out", ("J",), U1, STATE, "published cause bits (dynamics.frames CAUSE_*)"),
     Field("why", ("J",), U1, STATE, "cause bits of each joint's current repair"),
+    Field("joints32", ("J", 3), F4, STATE, "joints_out as published (float32)"),
+    Field("raw32", ("J", 3), F4, STATE, "the frame's input as published (float32, NaN and all)"),
+    Field("torque32", ("J",), F4, STATE, "torque_out as published (float32)"),
+    Field("threshold32", ("J",), F4, STATE, "threshold_out as published (float32)"),
     Field("counters", (2,), I8, STATE, "frames in the history, frames processed"),
     # kernel scratch (dynamics.kernels, dynamics.ik)
     Field("E", ("nb", 3, 3), F8, SCRATCH, "Xup rotations"),
@@ -136,6 +140,7 @@ FIELDS = (
     Field("tau", ("nv",), F8, SCRATCH, "torques of the measurement"),
     Field("tau2", ("nv",), F8, SCRATCH, "torques driving the simulation"),
     Field("qdd", ("nv",), F8, SCRATCH, "accelerations of the simulation"),
+    Field("q_E", ("nq",), F8, SCRATCH, "the configuration E and r were last computed at"),
     Field("oR", ("nb", 3, 3), F8, SCRATCH, "body orientations in the world"),
     Field("op", ("nb", 3), F8, SCRATCH, "body origins in the world"),
     Field("Rb", ("bones+1", 3, 3), F8, SCRATCH, "IK bone frames in the world (row 0: the root)"),

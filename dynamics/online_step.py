@@ -22,7 +22,7 @@ from .extremities import extremity_step
 from .frames import (CAUSE_ACCEL, CAUSE_CARRIED, CAUSE_MISSING, CAUSE_STRETCH, CAUSE_SWAP, CAUSE_TORQUE, INFERRED,
                      INFERRED_VALID, REPAIRED, VALID)
 from .ik import ik_frame
-from .kernels import aba_hybrid, forward_kinematics, rnea
+from .kernels import _joint_placement, _root_placement, aba_hybrid, rnea
 from .numba_cache import configure
 from .swaps import swap_step
 
@@ -76,7 +76,7 @@ def _threshold(sums, count, j, k, alpha):
 @njit(cache=True)
 def step(s, P_in, trk, t):
     """One frame of one body (positions P_in (J, 3), the sensor's tracking states trk (J,), time t) over
-    its state s (dynamics.online_state); the result is in s.joints_out, s.state_out, s.torque_out.
+    its state s (dynamics.online_state); the result is in s.joints32, s.raw32, s.state_out, s.torque32, s.threshold32.
     Returns DUPLICATE if the frame repeated the last one's time (outputs unchanged), RESTARTED if the
     body's motion state was restarted, else STEPPED."""
     sanitise(s, P_in, trk)
@@ -100,12 +100,13 @@ def step(s, P_in, trk, t):
 @njit(cache=True)
 def sanitise(s, P_in, trk):
     """Unusable joints (not tracked, not finite, or beyond SANE_RANGE) are simply missing: s.ok False and
-    s.P zero there, s.P the input elsewhere."""
-    ok, P = s.ok, s.P
+    s.P zero there, s.P the input elsewhere. s.raw32 is the input as published."""
+    ok, P, raw32 = s.ok, s.P, s.raw32
     for k in range(P_in.shape[0]):
         good = trk[k] != 0
         for j in range(3):
             x = P_in[k, j]
+            raw32[k, j] = x
             good = good and np.isfinite(x) and abs(x) < SANE_RANGE
         ok[k] = good
         for j in range(3):
@@ -160,10 +161,10 @@ def measure(s, t):
     if n_hist == 3:
         for i in range(2):
             hist_t[i] = hist_t[i + 1]
-            hist_q[i, :] = hist_q[i + 1, :]
+            _copy(hist_q[i + 1], hist_q[i])
         n_hist = 2
     hist_t[n_hist] = t
-    hist_q[n_hist, :] = q_m
+    _copy(q_m, hist_q[n_hist])
     n_hist += 1
     counters[0] = n_hist
     return n_hist == 3
@@ -181,9 +182,12 @@ def measured_torques(s, judged):
         for k in range(v_m.shape[0]):
             v_m[k] += a_m[k] * H2[1]
     else:
-        v_m[:] = 0.0
-        a_m[:] = 0.0
-    rnea(s.parent, s.axis, s.E_tree, s.r_tree, s.I, s.q_m, v_m, a_m, s.g, s.E, s.r, s.vb, s.ab, s.fb, s.h6, s.tau)
+        for k in range(v_m.shape[0]):
+            v_m[k] = 0.0
+            a_m[k] = 0.0
+    q_m = s.q_m
+    rnea(s.parent, s.axis, s.E_tree, s.r_tree, s.I, q_m, v_m, a_m, s.g, s.E, s.r, s.vb, s.ab, s.fb, s.h6, s.tau)
+    _copy(q_m, s.q_E)
 
 
 @njit(cache=True)
@@ -443,7 +447,8 @@ def simulate(s, t, judged):
     n_hist = s.counters[0]
     h = H2[1] if judged else (t - hist_t[n_hist - 2] if n_hist > 1 else 0.0)
     any_sim = False
-    simb[:] = False
+    for i in range(simb.shape[0]):
+        simb[i] = False
     for n in range(nbones):
         k = bone_joint[n]
         if mode[k] != FOLLOW:
@@ -496,6 +501,7 @@ def simulate(s, t, judged):
                 tau2[m] = tau2[m] + w * (tau_start[m] - tau2[m])
     aba_hybrid(s.parent, s.axis, s.E_tree, s.r_tree, s.I, q_sim, v_sim, a_m, tau2, simb, s.g, s.E, s.r, s.vb, s.c,
                s.IA, s.pA, s.U, s.dd, s.u, s.ab, s.T, s.h6, qdd)
+    _copy(q_sim, s.q_E)
     vmax, margin, damping, horizon = cfg[C_V_MAX], cfg[C_RANGE_MARGIN], cfg[C_DAMPING], cfg[C_HORIZON]
     qmin, qmax, qseen = s.qmin, s.qmax, s.qseen
     for n in range(nbones):
@@ -558,8 +564,7 @@ def publish(s, trk):
     joints_out, state_out, torque_out, cause_out, norm_n = s.joints_out, s.state_out, s.torque_out, s.cause_out, \
         s.norms
     root = s.pelvis[0]
-    forward_kinematics(s.parent, s.axis, s.E_tree, s.r_tree, s.joint_body, s.joint_offset, s.q_out, s.E, s.r, s.oR,
-                       s.op, joints_out)
+    _forward_kinematics(s)
     for k in range(modelled.shape[0]):
         trusted[k] = False
         if not cause[k]:
@@ -592,11 +597,55 @@ def publish(s, trk):
             torque_out[k] = norm_n[k]
     extremity_step(s.ext_joint, s.ext_anchor, s.ext_hand, s.ext_length, s.P, ok, trk, trusted, joints_out, s.ext_ref,
                    s.ext_have, s.ext_spread, s.ext_stable, s.ext_last, state_out, torque_out, cause_out)
-    prev_joints = s.prev_joints
+    prev_joints, joints32, torque32, threshold_out, threshold32 = s.prev_joints, s.joints32, s.torque32, \
+        s.threshold_out, s.threshold32
     for k in range(modelled.shape[0]):
         for j in range(3):
             prev_joints[k, j] = joints_out[k, j]
+            joints32[k, j] = joints_out[k, j]
+        torque32[k] = torque_out[k]
+        threshold32[k] = threshold_out[k]
     s.counters[1] += 1
+
+
+@njit(cache=True)
+def _forward_kinematics(s):
+    """kernels.forward_kinematics of s.q_out into s.joints_out, reusing the joint placements (E, r) the
+    dynamics of this frame computed wherever a joint's angle is still the one they were computed at
+    (s.q_E): every joint that follows the measurement. The same arithmetic as kernels.placements, so
+    the same bits, without most of its sines and cosines."""
+    parent, axis, E_tree, r_tree, q, q_E = s.parent, s.axis, s.E_tree, s.r_tree, s.q_out, s.q_E
+    E, r, oR, op, joint_body, joint_offset, joints = s.E, s.r, s.oR, s.op, s.joint_body, s.joint_offset, \
+        s.joints_out
+    _root_placement(q, E[0], r[0])
+    for j in range(3):
+        op[0, j] = r[0, j]
+        for k in range(3):
+            oR[0, j, k] = E[0, k, j]
+    for i in range(1, parent.shape[0]):
+        if q[6 + i] != q_E[6 + i]:
+            _joint_placement(axis[i], E_tree[i], r_tree[i], q[6 + i], E[i], r[i])
+        p = parent[i]
+        for j in range(3):
+            op[i, j] = op[p, j] + oR[p, j, 0] * r[i, 0] + oR[p, j, 1] * r[i, 1] + oR[p, j, 2] * r[i, 2]
+            for k in range(3):
+                oR[i, j, k] = oR[p, j, 0] * E[i, k, 0] + oR[p, j, 1] * E[i, k, 1] + oR[p, j, 2] * E[i, k, 2]
+    for k in range(joint_body.shape[0]):
+        b = joint_body[k]
+        for j in range(3):
+            if b < 0:
+                joints[k, j] = np.nan
+            else:
+                joints[k, j] = op[b, j] + (oR[b, j, 0] * joint_offset[k, 0] + oR[b, j, 1] * joint_offset[k, 1]
+                                           + oR[b, j, 2] * joint_offset[k, 2])
+
+
+@njit(cache=True)
+def _copy(src, dst):
+    """dst[:] = src, as a loop: numba compiles a slice assignment into a generic routine per array type
+    (half a second each on a first run)."""
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
 
 
 @njit(cache=True, inline="always")
