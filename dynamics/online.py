@@ -245,27 +245,3 @@ class Pipeline:
         if rec.layout != self.layout.name:
             self.layout = get_layout(rec.layout)
         return [self.step(f) for f in rec.frames]
-
-
-def warm_up(layout: str = "kinect_v2") -> float:
-    """Run a few frames of a synthetic person through a pipeline so that every kernel is compiled (first
-    run after an install: tens of seconds) or loaded from numba's cache (0.2-0.5 s) before real frames
-    arrive: a sensor thread must never stall mid-stream on a compiler. Returns the seconds it took."""
-    import time
-
-    from .api import forward_kinematics_batch, warm_up as warm_dynamics
-    from .model import Data
-
-    t0 = time.perf_counter()
-    warm_dynamics()
-    lay = get_layout(layout)
-    model = body_model(lay, 1.75, 70.0)
-    Q = np.tile(model.neutral(), (40, 1))
-    Q[:, 7:] += 0.2 * np.sin(np.arange(40) / 5.0)[:, None]
-    P = forward_kinematics_batch(model, Data(model), Q)
-    P[:, ~np.array(lay.modelled)] = P[:, [lay.parents[k] for k in np.flatnonzero(~np.array(lay.modelled))]]
-    state = np.full(lay.n_joints, TRACKED, np.uint8)
-    pipe = Pipeline(OnlineSettings(), lay.name)
-    for i, p in enumerate(P):
-        pipe.step(Frame(i / 30.0, (Body(0, p + [0.0, 0.0, 2.5], state),)))
-    return time.perf_counter() - t0

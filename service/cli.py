@@ -58,6 +58,12 @@ def _correct(args: argparse.Namespace) -> int:
     from physkel.service import batch
 
     config = _config(args)
+    if args.mode == "online":
+        # compiled (first run) or loaded once, here, before any worker forks: with a line that says so
+        from physkel.dynamics import warm_up
+        from physkel.service.progress import KernelProgress
+
+        warm_up(KernelProgress(), library=False)
     out = Path(args.output)
     if len(args.input) == 1 and not Path(args.input[0]).is_dir() and not out.is_dir():
         t0 = time.perf_counter()

@@ -20,9 +20,11 @@ import numpy as np
 
 from physkel.dynamics.frames import REPAIRED, CorrectedFrame
 from physkel.service.replay import Replay
-from physkel.dynamics.online import Pipeline, warm_up
+from physkel.dynamics import warm_up
+from physkel.dynamics.online import Pipeline
 from physkel.service import transport
 from physkel.service.config import online_settings, public_config
+from physkel.service.progress import KernelProgress
 from physkel.service.protocol import ProtocolError, encode_frame
 
 log = logging.getLogger("physkel.serve")
@@ -116,7 +118,7 @@ class Daemon:
         self.latest: bytes | None = None      # the last published message (one reference swap per frame)
         self.source = open_source(config["sensor"]["source"])
         self.pipeline = Pipeline(online_settings(config), self.source.layout, self.sensor)
-        took = warm_up(self.source.layout)
+        took = warm_up(KernelProgress(log), layout=self.source.layout, library=False)
         log.info("kernels ready", extra={"event": "kernels_ready", "seconds": round(took, 2),
                                          "note": "compiled (first run)" if took > 3 else "loaded from the cache"})
 
