@@ -119,7 +119,8 @@ def stage_profile(frames: list[Frame]) -> None:
             c8 = clock()
             call["publish"](s, trk)
             c9 = clock()
-            for name, a, b in zip(STAGES[2:], (c0, c1, c2, c3, c4, c5, c6, c7, c8), (c1, c2, c3, c4, c5, c6, c7, c8, c9)):
+            marks = (c0, c1, c2, c3, c4, c5, c6, c7, c8, c9)
+            for name, a, b in zip(STAGES[2:], marks[:-1], marks[1:]):
                 spent[name].append(b - a)
         staged.append(body.out[0].copy())
     pipe, body = calibrated()

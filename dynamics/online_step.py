@@ -76,7 +76,8 @@ def _threshold(sums, count, j, k, alpha):
 @njit(cache=True)
 def step(s, P_in, trk, t):
     """One frame of one body (positions P_in (J, 3), the sensor's tracking states trk (J,), time t) over
-    its state s (dynamics.online_state); the result is in s.joints32, s.raw32, s.state_out, s.torque32, s.threshold32.
+    its state s (dynamics.online_state); the result is in s.joints32, s.raw32, s.state_out, s.torque32
+    and s.threshold32.
     Returns DUPLICATE if the frame repeated the last one's time (outputs unchanged), RESTARTED if the
     body's motion state was restarted, else STEPPED."""
     sanitise(s, P_in, trk)
