@@ -141,13 +141,18 @@ def warm_up(progress: Progress | None = None, *, layout: str = "kinect_v2", onli
         order = [g for g in STAGE_GROUPS if helper is None or g not in (PARALLEL_GROUP, "inverse dynamics")]
         if helper is not None:
             order += ["inverse dynamics", PARALLEL_GROUP]
-        for group in order:
-            if ready:
-                run(group, lambda: None)
-            elif group == PARALLEL_GROUP and helper is not None:
-                run(group, lambda: (helper.wait(), _compile_group(group, kernel)))
-            else:
-                run(group, lambda: _compile_group(group, kernel))
+        try:
+            for group in order:
+                if ready:
+                    run(group, lambda: None)
+                elif group == PARALLEL_GROUP and helper is not None:
+                    run(group, lambda: (helper.wait(), _compile_group(group, kernel)))
+                else:
+                    run(group, lambda: _compile_group(group, kernel))
+        finally:        # interrupted (a stop signal during start-up): the helper goes too
+            if helper is not None and helper.poll() is None:
+                helper.kill()
+                helper.wait()
         run("online step", lambda: [pipe.step(f) for f in frames])
     if library:
         from .api import warm_up as warm_api
