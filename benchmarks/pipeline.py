@@ -107,7 +107,9 @@ def stage_profile(frames: list[Frame]) -> None:
             flagged = call["detect"](s, judged)
             c3 = clock()
             if flagged:
-                call["attribute"](s)
+                call["attribute"](s, t)
+                if K.point_repair(s):              # counted with attribute
+                    call["measured_torques"](s, judged)
             c4 = clock()
             call["learn"](s, t, judged)
             c5 = clock()

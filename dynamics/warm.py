@@ -33,7 +33,8 @@ _P, _TRK, _F8, _B1 = numba.float64[:, ::1], numba.uint8[::1], numba.float64, num
 STAGE_GROUPS = {
     "inverse kinematics": (("sanitise", (_P, _TRK)), ("restart", (_F8,)), ("measure", (_F8,))),
     "inverse dynamics": (("measured_torques", (_B1,)),),
-    "detector": (("detect", (_B1,)), ("attribute", ()), ("learn", (_F8, _B1)), ("advance_modes", (_F8,))),
+    "detector": (("detect", (_B1,)), ("attribute", (_F8,)), ("point_repair", ()), ("learn", (_F8, _B1)),
+                 ("advance_modes", (_F8,))),
     "forward dynamics": (("simulate", (_F8, _B1)),),
     "publishing": (("blend", (_F8,)), ("publish", (_TRK,))),
 }
