@@ -44,7 +44,8 @@ def test_kinect(which, request):
     rows = np.loadtxt(path)
     t, p, s = arrays(rec)
     assert rec.layout == "kinect_v2" and len(rec.frames) == len(rows) and p.shape[1] == 1
-    np.testing.assert_allclose(np.diff(t), 1 / 30.0) and t[0] == 0
+    np.testing.assert_allclose(np.diff(t), 1 / 30.0)
+    assert t[0] == 0
     np.testing.assert_array_equal(p[:, 0], rows.reshape(-1, 25, 7)[..., :3])
     assert (s == TRACKED).all()
     assert 1.5 < np.nanmin(p[..., 2]) and np.nanmax(p[..., 2]) < 4.5
