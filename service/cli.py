@@ -248,7 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
                             ("demo", _demo, "serve the bundled sample recording in a loop (no sensor needed)")):
         p = sub.add_parser(name, help=text)
         if name == "serve":
-            p.add_argument("--source", help="auto | replay:PATH[?speed=S&loop=1] | openni2:[URI] | freenect[:INDEX] | "
+            p.add_argument("--source", help="auto | replay:PATH[?speed=S&loop=1&delay=D] | openni2:[URI] | freenect[:INDEX] | "
                                             "webcam[:/dev/videoN] | video:PATH[?fps=F&loop=1] (default: the config's)")
         p.add_argument("--sensor-id", help="sensor name in the key expressions (default: the config's)")
         zenoh_options(p)

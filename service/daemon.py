@@ -80,7 +80,7 @@ def open_source(spec: str):
 
         return open_auto()
     raise ValueError(f"source {spec!r}: unknown; expected auto, openni2:[URI], freenect[:INDEX], "
-                     f"webcam[:/dev/videoN], video:PATH[?fps=F&loop=1] or replay:PATH[?speed=S&loop=1]")
+                     f"webcam[:/dev/videoN], video:PATH[?fps=F&loop=1] or replay:PATH[?speed=S&loop=1&delay=D]")
 
 
 class Stats:
@@ -152,6 +152,7 @@ class Daemon:
                     self.state = "ended"
                     log.error("replay failed: %s", e, extra={"event": "replay_failed"})
                     return
+                self.latest = None        # a late joiner must not take the last pose for the current one
                 self.state = "sensor_lost"
                 log.warning("sensor lost: %s", e, extra={"event": "sensor_lost"})
                 _stop(self.source)

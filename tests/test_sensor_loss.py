@@ -71,3 +71,45 @@ def test_the_daemon_survives_a_sensor_that_dies_and_returns(monkeypatch):
         runner.join(5)
         s.close()
     assert not runner.is_alive()
+
+
+class DeadSensor(FlakySensor):
+    """The same sensor, but once unplugged it never comes back."""
+
+    def __init__(self):
+        if FlakySensor.opened >= 1:
+            FlakySensor.opened += 1
+            raise OSError("device not found")
+        super().__init__()
+
+
+def test_no_latest_frame_while_the_sensor_is_lost(monkeypatch):
+    monkeypatch.setattr(daemon, "open_source", lambda spec: DeadSensor())
+    monkeypatch.setattr(daemon, "RETRY", (0.2, 0.4))
+    monkeypatch.setattr(FlakySensor, "opened", 0)
+    port = free_port()
+    config = load(None, {"sensor": {"id": "dead", "source": "auto"}, "zenoh": {"listen": [endpoint(port)]},
+                         "publish": {"status_period": 0.2}})
+    d = daemon.Daemon(config)
+    runner = threading.Thread(target=d.run)
+    runner.start()
+    s = session(connect=[endpoint(port)])
+    try:
+        frames, status = Collector(), Collector()
+        s.declare_subscriber("physkel/dead/frames", frames)
+        s.declare_subscriber("physkel/dead/status", status)
+        assert frames.wait(3, timeout=20)
+        before = [r.ok for r in s.get("physkel/dead/latest", timeout=5.0) if r.ok is not None]
+        assert len(before) == 1                              # streaming: the latest frame is there
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not (status.messages and status.messages[-1]["state"] == "sensor_lost"):
+            time.sleep(0.05)
+        assert status.messages[-1]["state"] == "sensor_lost"
+        replies = [r.ok for r in s.get("physkel/dead/latest", timeout=2.0) if r.ok is not None]
+        assert replies == [], "a stale pose was offered as the current one"
+        assert len(frames.messages) <= 15                    # what the sensor gave before it died
+    finally:
+        d.stop_event.set()
+        runner.join(5)
+        s.close()
+    assert not runner.is_alive()
