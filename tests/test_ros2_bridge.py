@@ -4,9 +4,12 @@ subscribes). The messages are decoded with rosbags' typestore, not with physkel'
 import math
 import time
 
+import msgpack
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
+from physkel.dynamics.frames import REPAIRED
+from physkel.service.bridges.ros2 import SPHERE
 from physkel.service.protocol import decode_frame
 
 from service_helpers import FIXTURE, Collector, endpoint, free_port, physkel, session, terminate, wait_alive
@@ -25,6 +28,15 @@ class Raw(Collector):
 CDR_LE = b"\x00\x01\x00\x00"      # CDR encapsulation header, little-endian, as DDS puts it first
 
 
+def snapshot(collector) -> list[bytes]:
+    with collector.lock:
+        return list(collector.payloads)
+
+
+def stamp_ns(header) -> int:
+    return header.stamp.sec * 10**9 + header.stamp.nanosec
+
+
 def test_marker_array_and_tf_decode_with_rosbags():
     zport, rport = free_port(), free_port()
     ros = session(listen=[endpoint(rport)])             # where zenoh-bridge-ros2dds would listen
@@ -40,18 +52,20 @@ def test_marker_array_and_tf_decode_with_rosbags():
                 assert wait_alive(s, "rosy", timeout=120)   # a first run compiles the kernels
                 subs.append(s.declare_subscriber("physkel/rosy/frames", frames))
                 assert markers.wait(40, timeout=30) and tf.wait(40, timeout=30), bridge.poll()
+                for sub in subs:                        # all three stop together, then what they hold is kept
+                    sub.undeclare()
+                marker_payloads, tf_payloads, frame_payloads = snapshot(markers), snapshot(tf), snapshot(frames)
             finally:
                 s.close()
             assert terminate(bridge)[0] == 0
             assert terminate(daemon)[0] == 0
-        for sub in subs:
-            sub.undeclare()
     finally:
         ros.close()
 
-    published = [decode_frame(p) for p in frames.payloads]
-    stamps = []
-    for payload in markers.payloads:
+    # the bridge stamps a frame's messages with the frame's `wall` (ns): that is how a marker finds its frame
+    published = {int(msgpack.unpackb(p)["wall"] * 1e9): decode_frame(p) for p in frame_payloads}
+    stamps, matched = [], 0
+    for payload in marker_payloads:
         assert payload[:4] == CDR_LE
         msg = TYPES.deserialize_cdr(payload, "visualization_msgs/msg/MarkerArray")
         assert len(msg.markers) == 25                   # one body in the fixture: one sphere per joint
@@ -61,15 +75,22 @@ def test_marker_array_and_tf_decode_with_rosbags():
             p = m.pose.position
             assert all(math.isfinite(v) for v in (p.x, p.y, p.z))
             assert 0.0 < m.scale.x < 0.2 and m.color.a == 1.0 and m.lifetime.nanosec > 0
-        stamps.append(msg.markers[0].header.stamp.sec * 10**9 + msg.markers[0].header.stamp.nanosec)
+            assert stamp_ns(m.header) == stamp_ns(msg.markers[0].header)
+        stamps.append(stamp_ns(msg.markers[0].header))
+        frame = published.get(stamps[-1])
+        if frame is None:           # a frame the test's subscriber did not get (before it joined, or after)
+            continue
         xyz = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for m in msg.markers])
-        # the spheres are where the daemon put the joints (frames start after everyone subscribed: delay=4)
-        assert min(np.abs(f.bodies[0].joints - xyz).max() for f in published if f.bodies) < 1e-6
+        np.testing.assert_allclose(xyz, frame.bodies[0].joints, atol=1e-6)     # the spheres are the joints
+        sizes = [SPHERE * (1.6 if state == REPAIRED else 1.0) for state in frame.bodies[0].state]
+        np.testing.assert_allclose([m.scale.x for m in msg.markers], sizes, rtol=1e-6)   # repaired: larger
+        matched += 1
+    assert matched >= 30 and matched >= 0.8 * len(marker_payloads), (matched, len(marker_payloads))
     assert all(b > a for a, b in zip(stamps, stamps[1:])), "stamps must increase"
     assert abs(stamps[-1] / 1e9 - time.time()) < 120      # Unix time, as ROS stamps are
 
     tf_stamps = []
-    for payload in tf.payloads:
+    for payload in tf_payloads:
         assert payload[:4] == CDR_LE
         msg = TYPES.deserialize_cdr(payload, "tf2_msgs/msg/TFMessage")
         assert len(msg.transforms) == 25

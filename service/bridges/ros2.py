@@ -24,6 +24,7 @@ from functools import cache
 import msgpack
 import numpy as np
 
+from physkel.dynamics.frames import REPAIRED
 from physkel.dynamics.layouts import get_layout
 from physkel.service import transport
 from physkel.service.protocol import parse_frame
@@ -86,7 +87,7 @@ class Messages:
             for k in range(lay.n_joints):
                 x, y, z = (float(c) for c in body.joints[k])
                 state = int(body.state[k])
-                size = SPHERE * (1.6 if state == 2 else 1.0)
+                size = SPHERE * (1.6 if state == REPAIRED else 1.0)
                 markers.append(self._marker(header, index * 100 + k, Point(x=x, y=y, z=z), size,
                                             COLOURS[state] if state < len(COLOURS) else (1.0, 1.0, 1.0, 1.0)))
                 rotation = self.quiet if orient is None else Quaternion(
