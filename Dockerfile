@@ -12,7 +12,7 @@ RUN apt-get update \
         libopenni2-0 libopenni2-dev libusb-1.0-0 libfreenect0.5 libgl1 libglib2.0-0 \
  && rm -rf /var/lib/apt/lists/*
 WORKDIR /opt/physkel
-COPY pyproject.toml README.md __init__.py __main__.py ./
+COPY pyproject.toml README.md LICENSE __init__.py __main__.py ./
 COPY dynamics ./dynamics
 COPY drivers ./drivers
 COPY service ./service
