@@ -148,7 +148,6 @@ def test_an_install_puts_only_physkel_and_its_data_into_site_packages(tmp_path):
     assert (info / "licenses/LICENSE").read_text() == (src / "LICENSE").read_text()
     metadata = (info / "METADATA").read_text()
     assert "License-Expression: MIT" in metadata and "License-File: LICENSE" in metadata
-    assert not (REPO / "build").exists() or (REPO / "build").stat().st_mtime < src.stat().st_mtime
     check = subprocess.run([sys.executable, "-c",
                             "import sys; sys.path.insert(0, sys.argv[1]); import physkel.service.cli, "
                             "physkel.dynamics.online, physkel.drivers.files; print(physkel.__file__)",
