@@ -75,6 +75,37 @@ def test_orient_follows_the_bones_on_every_frame(path, mode):
             assert abs(float(np.dot(bodies[-1].orient[lay.root], q))) > 1 - 1e-6
 
 
+ANT, UP, DOWN, RIGHT, LEFT = (1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)   # the body's directions
+PELVIS, ARM, CLAVICLE_L, CLAVICLE_R = (ANT, UP, RIGHT), (ANT, DOWN, LEFT), (ANT, LEFT, UP), (ANT, RIGHT, DOWN)
+HIP_L, HIP_R = (ANT, (LEFT, DOWN), (UP, LEFT)), (ANT, (RIGHT, DOWN), (DOWN, LEFT))
+FOOT = ((UP, ANT), (ANT, DOWN), LEFT)
+# docs/protocol.md's table of axes at rest (x, y, z), every joint of every layout; (a, b) is "a and b"
+V2_LIMBS = {f"{j}{s}": ARM for s in ("Left", "Right")
+            for j in ("Elbow", "Wrist", "Hand", "HandTip", "Thumb", "Knee", "Ankle")}
+V1_LIMBS = {k: v for k, v in V2_LIMBS.items() if not k.startswith(("HandTip", "Thumb"))}
+AXES_AT_REST = {
+    "kinect_v2": {**{j: PELVIS for j in ("SpineBase", "SpineMid", "SpineShoulder", "Neck", "Head")},
+                  "ShoulderLeft": CLAVICLE_L, "ShoulderRight": CLAVICLE_R, **V2_LIMBS,
+                  "HipLeft": HIP_L, "HipRight": HIP_R, "FootLeft": FOOT, "FootRight": FOOT},
+    "kinect_v1": {**{j: PELVIS for j in ("HipCenter", "Spine", "ShoulderCenter", "Head")},
+                  "ShoulderLeft": HIP_L, "ShoulderRight": HIP_R, **V1_LIMBS,      # clavicles down a little
+                  "HipLeft": HIP_L, "HipRight": HIP_R, "FootLeft": FOOT, "FootRight": FOOT},
+    "nite2": {**{j: PELVIS for j in ("Torso", "Neck", "Head")}, "LeftShoulder": CLAVICLE_L,
+              "RightShoulder": CLAVICLE_R, **{f"{s}{j}": ARM for s in ("Left", "Right")
+                                                for j in ("Elbow", "Hand", "Knee", "Foot")},
+              "LeftHip": HIP_L, "RightHip": HIP_R},
+}
+# degrees: the model's rest has the upper arms ~3 degrees out from the body and the feet ~3 degrees outward,
+# so a one-word axis is within 4 degrees of its direction; an "a and b" axis lies in their plane within as
+# much, at least 10 degrees from each of them
+ONE_WORD, BETWEEN = 4.0, 10.0
+
+
+def degrees(u, v) -> float:
+    u, v = np.asarray(u, float), np.asarray(v, float)
+    return float(np.degrees(np.arccos(np.clip(u @ v / np.linalg.norm(u) / np.linalg.norm(v), -1, 1))))
+
+
 @pytest.mark.parametrize("layout", ["kinect_v2", "kinect_v1", "nite2"])
 def test_axes_at_rest_are_the_documented_ones(layout):
     """Standing with arms hanging, facing +x (the model's rest): the axes docs/protocol.md lists."""
@@ -85,14 +116,19 @@ def test_axes_at_rest_are_the_documented_ones(layout):
         if not lay.modelled[k]:
             joints[k] = joints[lay.parents[k]] + [0.0, -0.05, 0.0]   # a hand tip / thumb hanging down
     R = rotation(Orientation(lay).pose(model.neutral(), joints))
-    ant, up, right = np.eye(3)
-    expect = {"Spine": (ant, up, right), "SpineMid": (ant, up, right), "Head": (ant, up, right),
-              "ElbowLeft": (ant, -up, -right), "LeftElbow": (ant, -up, -right), "KneeRight": (ant, -up, -right),
-              "ShoulderLeft": (ant, -right, up), "ShoulderRight": (ant, right, -up),
-              "FootLeft": (up, ant, -right)}
-    for name, axes in expect.items():
-        if name in lay.names:
-            np.testing.assert_allclose(R[lay.index(name)], np.column_stack(axes), atol=0.3, err_msg=name)
+    table = AXES_AT_REST[layout]
+    assert set(table) == set(lay.names)                 # every joint documented, every entry used
+    for name, axes in table.items():
+        for c, expect in enumerate(axes):
+            axis = R[lay.index(name)][:, c]
+            if isinstance(expect[0], tuple):            # "a and b": in their plane, strictly between
+                a, b = expect
+                normal = np.cross(a, b)
+                assert abs(90.0 - degrees(axis, normal)) < ONE_WORD, (name, c, axis)
+                assert BETWEEN < degrees(axis, a) < 90 - BETWEEN, (name, c, axis)
+                assert BETWEEN < degrees(axis, b) < 90 - BETWEEN, (name, c, axis)
+            else:
+                assert degrees(axis, expect) < ONE_WORD, (name, c, axis)
     np.testing.assert_allclose(R[lay.root], np.eye(3), atol=1e-12)
 
 
