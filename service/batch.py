@@ -10,6 +10,7 @@ import os
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
@@ -188,11 +189,17 @@ def run(files: list[Path], outdir: Path, config: dict, mode: str, jobs: int | No
         with ProcessPoolExecutor(jobs, mp_context=_context()) as pool:
             # the largest first, so that no worker is left with a long file at the end
             order = sorted(zip(files, targets), key=lambda ft: -_size(ft[0]))
-            pending = {pool.submit(_job, src, dst, config, mode): src for src, dst in order}
+            pending = {pool.submit(_job, src, dst, config, mode): (src, dst) for src, dst in order}
             while pending:
                 done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
                 for future in done:
-                    account(pending.pop(future), future.result())
+                    src, dst = pending.pop(future)
+                    try:
+                        result = future.result()
+                    except BrokenProcessPool:   # a worker died (killed, out of memory): the pool is gone
+                        dst.unlink(missing_ok=True)
+                        result = f"{src}: not corrected, a worker process died (killed, or out of memory)"
+                    account(src, result)
                 progress.draw(summary)
     progress.close()
     summary.seconds = time.monotonic() - t0

@@ -84,3 +84,53 @@ def test_a_terminal_gets_a_progress_bar_and_equal_names_do_not_overwrite(tmp_pat
     assert proc.returncode == 0, text
     assert "\r\x1b[K[" in text and "2/2 files" in text and "corrected 2 of 2 files" in text
     assert (tmp_path / "d/Seq1_1_cut.physkel").is_file() and (tmp_path / "d/Seq1_1_cut-2.physkel").is_file()
+
+
+def children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return out
+
+
+def test_a_worker_killed_mid_batch_skips_the_rest_on_one_line_each(tmp_path):
+    """SIGKILL one worker process while a larger batch runs (as the OOM killer would): no traceback, every
+    file not done named once, nothing half-written left, exit 1."""
+    import os
+    import signal
+    import time
+
+    folder, out = tmp_path / "in", tmp_path / "out"
+    folder.mkdir()
+    sample = REPO / "service/samples/Ges01_wavehand.csv"
+    names = [f"take{i:02d}.csv" for i in range(12)]
+    for name in names:
+        (folder / name).symlink_to(sample)
+    proc = subprocess.Popen([sys.executable, "-m", "physkel", "correct", folder, "-o", out, "--jobs", "2"],
+                            cwd=REPO, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while len(children(proc.pid)) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        workers = children(proc.pid)
+        assert len(workers) >= 2, "two workers started"
+        os.kill(workers[0], signal.SIGKILL)
+        stderr = proc.communicate(timeout=180)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, stderr
+    assert "Traceback" not in stderr, stderr
+    lines = stderr.strip().splitlines()
+    died = [line for line in lines if "a worker process died" in line]
+    assert died and all(line.startswith("physkel correct: skipped ") for line in died), stderr
+    written = sorted(p.stem for p in out.glob("*.physkel"))
+    skipped = sorted(Path(re.search(r"skipped (\S+): not corrected", line)[1]).stem for line in died)
+    assert sorted(written + skipped) == sorted(Path(n).stem for n in names)     # each file once, either way
+    for stem in written:                                   # what was written is complete
+        assert len(read_physkel_recording(out / f"{stem}.physkel")[1]) == len(read_recording(sample).frames)
+    summary = re.search(r"corrected (\d+) of (\d+) files", lines[-1])
+    assert summary and (int(summary[1]), int(summary[2])) == (len(written), len(names)), lines[-1]
