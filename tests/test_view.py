@@ -2,7 +2,8 @@
 and a real headless Chromium driven over its DevTools protocol (with the websockets client physkel
 already depends on). The page must draw the skeleton (non-background pixels at every joint it placed),
 change over time, log no console error, and load nothing from off the machine. A screenshot is kept in
-tests/artifacts/view.png (ignored by git). Skipped when Chromium is not installed (Debian: `chromium`)."""
+tests/artifacts/view.png (ignored by git). Skipped when Chromium is not installed (Debian: `chromium`).
+Forged frames on the frames key never reach the page (a WebSocket client stands in for it)."""
 import base64
 import io
 import itertools
@@ -25,7 +26,7 @@ SAMPLE = REPO / "service/samples/Ges01_wavehand.csv"
 BACKGROUND = np.array([0x10, 0x14, 0x18])
 ARTIFACTS = REPO / "tests/artifacts"
 
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs Chromium (Debian package `chromium`)")
+needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="needs Chromium (Debian package `chromium`)")
 
 
 class DevTools:
@@ -99,6 +100,7 @@ def joints_and_canvas(dt: DevTools):
                 status: document.getElementById('status').textContent}; })()""")
 
 
+@needs_chromium
 def test_the_page_draws_live_skeletons_from_the_daemon_with_nothing_from_off_the_machine(tmp_path):
     zport, hport = free_port(), free_port()
     origin = f"127.0.0.1:{hport}"
@@ -181,3 +183,54 @@ def check(messages, first, second, image1, image2, origin):
     assert any(u.endswith("/vendor/msgpack.min.js") for u in urls) and any(u.startswith("ws://") for u in urls)
     off = [u for u in urls if not re.match(rf"(http|ws)://{re.escape(origin)}/", u) and not u.startswith("data:")]
     assert not off, off
+
+
+def test_forged_frames_never_reach_the_page_and_valid_ones_keep_coming():
+    """Someone on the Zenoh network puts garbage and well-formed but invalid frames on the frames key (one
+    of them claiming another sensor, so no valid frame replaces it): the viewer forwards none of them, says
+    so in its log, and keeps forwarding the daemon's frames."""
+    import msgpack
+
+    from physkel.service.protocol import decode_frame
+
+    zport, fport, hport = free_port(), free_port(), free_port()
+    s = session(listen=[endpoint(fport)])                 # the forger, a peer the viewer also reaches
+    with physkel("serve", "--source", f"replay:{SAMPLE}?loop=1", "--listen", endpoint(zport),
+                 "--sensor-id", "forge") as daemon, \
+            physkel("view", "--connect", endpoint(zport), "--connect", endpoint(fport),
+                    "--http", f"127.0.0.1:{hport}") as viewer:
+        try:
+            assert wait_alive(s, "forge", timeout=120)   # a first run compiles the kernels
+            joints = np.zeros((25, 3), np.float32).tobytes()
+            forged = [b"\xc1 not msgpack", msgpack.packb([1, 2, 3]),
+                      msgpack.packb({"v": 1, "seq": 1, "t": 0.0, "layout": "kinect_v2", "sensor": "elsewhere",
+                                     "bodies": [{"id": 1, "joints": joints[:-4], "raw": joints,
+                                                 "state": bytes(25), "torque": bytes(100)}]}),
+                      msgpack.packb({"v": 1, "seq": 2, "t": float("nan"), "layout": "kinect_v2",
+                                     "sensor": "elsewhere", "bodies": []})]
+            binary: list[bytes] = []
+            with connect(f"ws://127.0.0.1:{hport}/ws", open_timeout=20) as ws:
+                def take(seconds):
+                    end = time.monotonic() + seconds
+                    while time.monotonic() < end:
+                        try:
+                            m = ws.recv(timeout=0.2)
+                        except TimeoutError:
+                            continue
+                        if isinstance(m, bytes):
+                            binary.append(m)
+                take(2.0)
+                before = len(binary)
+                for payload in forged:
+                    s.put("physkel/forge/frames", payload)
+                take(3.0)
+        finally:
+            s.close()
+        assert terminate(viewer)[0] == 0
+        assert terminate(daemon)[0] == 0
+        log = viewer.communicate()[1]
+    frames = [decode_frame(b) for b in binary]            # every message the page got is a valid frame
+    assert {f.sensor for f in frames} == {"forge"}
+    assert before >= 10 and len(frames) - before >= 30    # the daemon's frames went on after the forgeries
+    refused = [json.loads(line) for line in log.splitlines() if '"refused"' in line]
+    assert refused and refused[0]["event"] == "refused", log[-2000:]

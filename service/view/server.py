@@ -15,6 +15,7 @@ import logging
 import mimetypes
 import signal
 import threading
+import time
 from http import HTTPStatus
 from pathlib import Path
 
@@ -25,12 +26,14 @@ from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
 from physkel.service import transport
+from physkel.service.protocol import decode_frame, describe
 
 log = logging.getLogger("physkel.view")
 STATIC = Path(__file__).resolve().parent / "static"
 FILES = {"/": "index.html", "/index.html": "index.html", "/view.js": "view.js", "/view.css": "view.css",
          "/vendor/msgpack.min.js": "vendor/msgpack.min.js"}
 LOOPBACK = {"127.0.0.1", "localhost", "::1"}
+REFUSED_LOG_EVERY = 10.0    # s: at most one line per this long about refused frames (with their count)
 
 
 def parse_http(spec: str) -> tuple[str, int]:
@@ -59,14 +62,31 @@ class Viewer:
         self.asked: set[str] = set()           # sensors whose info was asked for
         self.loop: asyncio.AbstractEventLoop | None = None
         self.session = None
+        self.refused, self.refused_logged, self.refused_lock = 0, None, threading.Lock()
 
     # -- Zenoh side (its threads): hand over to the event loop, never block
     def _on_frame(self, payload: bytes) -> None:
-        sensor = msgpack.unpackb(payload, raw=False).get("sensor", "?")
+        try:                    # only valid protocol-v1 frames reach the page (a forged one would break it)
+            sensor = decode_frame(payload).sensor
+        except (ValueError, TypeError) as e:     # ProtocolError is a ValueError
+            self._refuse(e)
+            return
         if sensor not in self.asked:
             self.asked.add(sensor)
             threading.Thread(target=self._ask_info, args=(sensor,), daemon=True).start()
         self.loop.call_soon_threadsafe(self._frame, sensor, payload)
+
+    def _refuse(self, e: Exception) -> None:
+        """Count a refused frame; say so at once the first time, then at most every REFUSED_LOG_EVERY s."""
+        with self.refused_lock:
+            self.refused += 1
+            now = time.monotonic()
+            if self.refused_logged is not None and now - self.refused_logged < REFUSED_LOG_EVERY:
+                return
+            self.refused_logged = now
+            count = self.refused
+        log.warning("frame not shown: %s (%d refused so far)", describe(e), count,
+                    extra={"event": "refused", "refused": count})
 
     def _on_status(self, sample) -> None:
         m = msgpack.unpackb(bytes(sample.payload), raw=False)

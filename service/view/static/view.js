@@ -20,6 +20,7 @@ const camera = { yaw: 0.5, pitch: 0.3, dist: 4.5, target: null, rawOffset: null 
 const sensors = new Map();     // name -> { info, status, frame, latency: [], arrivals: [], history: Map }
 let shown = null;
 let socketState = "connecting";
+let dropped = 0;                // messages the page could not use (logged on the console)
 // For tests and curious users: what the last draw put where (CSS pixels of the scene canvas).
 // `paused` (the space bar) freezes the picture while frames keep arriving.
 window.physkelView = { frames: 0, joints: [], raw: [], paused: false };
@@ -80,13 +81,18 @@ function connect() {
   ws.binaryType = "arraybuffer";
   ws.onopen = () => { socketState = "live"; drawStatus(); };
   ws.onmessage = ev => {
-    if (typeof ev.data === "string") {
-      const m = JSON.parse(ev.data);
-      const s = sensorEntry(m.sensor);
-      if (m.kind === "info") s.info = m; else if (m.kind === "status") s.status = m;
-      drawStatus();
-    } else {
-      onFrame(decodeFrame(ev.data));
+    try {             // a message the page cannot use is dropped (and counted); the next one is drawn
+      if (typeof ev.data === "string") {
+        const m = JSON.parse(ev.data);
+        const s = sensorEntry(m.sensor);
+        if (m.kind === "info") s.info = m; else if (m.kind === "status") s.status = m;
+        drawStatus();
+      } else {
+        onFrame(decodeFrame(ev.data));
+      }
+    } catch (e) {
+      dropped += 1;
+      if (dropped === 1 || dropped % 100 === 0) console.warn(`physkel view: message dropped (${dropped}): ${e}`);
     }
   };
   ws.onclose = () => { socketState = "reconnecting"; drawStatus(); setTimeout(connect, 1000); };
