@@ -95,3 +95,35 @@ def wait_alive(s: zenoh.Session, sensor: str, timeout: float = 30.0) -> bool:
             return True
         time.sleep(0.1)
     return False
+
+
+@contextmanager
+def collecting_frames(port: int, sensor: str, timeout: float = 120.0):
+    """A session connected to the daemon at `port`, once `sensor` is alive (a first run compiles the
+    kernels), with a Collector on its frames that has had its first frame; yields the Collector; the
+    subscriber is undeclared and the session closed when the block ends."""
+    s = session(connect=[endpoint(port)])
+    try:
+        assert wait_alive(s, sensor, timeout=timeout)
+        frames = Collector()
+        sub = s.declare_subscriber(f"physkel/{sensor}/frames", frames)
+        assert frames.wait(1, timeout=30)
+        yield frames
+        sub.undeclare()
+    finally:
+        s.close()
+
+
+def read_pty(master: int) -> bytes:
+    """Everything written to a pty's slave side until its process is gone (EIO); closes `master`."""
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:          # EIO: the process is gone and everything was read
+            break
+        if not chunk:
+            break
+        seen += chunk
+    os.close(master)
+    return seen

@@ -11,7 +11,7 @@ import pytest
 from physkel.drivers.files import read_recording
 from physkel.service.recording import read_physkel_recording
 
-from service_helpers import REPO
+from service_helpers import REPO, read_pty
 
 DATA = REPO.parent / "shared" / "data"
 SHARED = ["kinect_v2/labanotation/Ges01_wavehand.csv", "kinect_v2/labanotation/Ges02_balancinghands.csv",
@@ -70,17 +70,7 @@ def test_a_terminal_gets_a_progress_bar_and_equal_names_do_not_overwrite(tmp_pat
     proc = subprocess.run([sys.executable, "-m", "physkel", "correct", fixture, fixture, "-o", tmp_path / "d",
                            "--jobs", "1"], cwd=REPO, stderr=slave, timeout=240)
     os.close(slave)
-    seen = b""
-    while True:
-        try:
-            chunk = os.read(master, 4096)
-        except OSError:          # EIO: the process is gone and everything was read
-            break
-        if not chunk:
-            break
-        seen += chunk
-    os.close(master)
-    text = seen.decode()
+    text = read_pty(master).decode()
     assert proc.returncode == 0, text
     assert "\r\x1b[K[" in text and "2/2 files" in text and "corrected 2 of 2 files" in text
     assert (tmp_path / "d/Seq1_1_cut.physkel").is_file() and (tmp_path / "d/Seq1_1_cut-2.physkel").is_file()

@@ -6,7 +6,7 @@ import pty
 import subprocess
 import sys
 
-from service_helpers import REPO
+from service_helpers import REPO, read_pty
 
 SNIPPET = ("import logging; from physkel.service.logs import setup; setup('info', {fmt!r}); "
            "logging.getLogger('physkel.test').info('serving %s', 'kinect0', extra={{'event': 'serving', 'fps': 30}})")
@@ -19,16 +19,7 @@ def run(fmt: str, terminal: bool) -> str:
         proc = subprocess.run([sys.executable, "-c", SNIPPET.format(fmt=fmt)], cwd=REPO, stderr=slave,
                               timeout=60)
         os.close(slave)
-        out = b""
-        while True:
-            try:
-                chunk = os.read(master, 4096)
-            except OSError:        # EIO: the other side is closed and everything was read
-                break
-            if not chunk:
-                break
-            out += chunk
-        os.close(master)
+        out = read_pty(master)
         assert proc.returncode == 0
         return out.decode()
     proc = subprocess.run([sys.executable, "-c", SNIPPET.format(fmt=fmt)], cwd=REPO, capture_output=True,

@@ -1,13 +1,16 @@
-"""Tracker placements for the tracker bridges (VRChat, VMT): hip, chest, feet, knees and elbows, plus the
-head, each at a joint with the world rotation of the bone it sits on, in Unity's axes, lifted so that the
-floor is y = 0 and scaled about the floor point below the sensor."""
+"""What the tracker bridges (VRChat, VMT) share: their options (--to, --floor, --scale), a base class
+holding the UDP client and one tracker placement per layout, and the placements themselves: hip, chest,
+feet, knees and elbows, plus the head, each at a joint with the world rotation of the bone it sits on, in
+Unity's axes, lifted so that the floor is y = 0 and scaled about the floor point below the sensor."""
 from __future__ import annotations
 
 import logging
 
 import numpy as np
+from pythonosc.udp_client import UDPClient
 
 from physkel.service.bridges import humanoid
+from physkel.service.bridges.follow import parse_target
 
 log = logging.getLogger("physkel.bridge")
 
@@ -18,6 +21,15 @@ TRACKERS = [("hip", "Hips", "Hips"), ("chest", "Chest", "Chest"),
             ("left_elbow", "LeftUpperArm", "LeftUpperArm"), ("right_elbow", "RightUpperArm", "RightUpperArm")]
 HEAD = ("head", "Head", "Head")
 FLOOR_FRAMES = 30     # frames of the followed body whose lowest ankle gives the automatic floor
+
+
+def tracker_options(p, default_to: str) -> None:
+    p.add_argument("--to", default=default_to, metavar="HOST:PORT",
+                   help="where the OSC input listens (default %(default)s)")
+    p.add_argument("--floor", default="auto", metavar="auto|METRES",
+                   help="the sensor's height above the floor (default auto: from the lowest ankle of the first frames)")
+    p.add_argument("--scale", default="1.0", metavar="FACTOR",
+                   help="scale positions about the floor below the sensor (avatar height / your height; default 1)")
 
 
 def floor_option(text: str) -> float | None:
@@ -65,3 +77,27 @@ class Placement:
                          FLOOR_FRAMES, extra={"event": "floor", "floor": self.floor})
         pos = p.joints[self.joint] + (0.0, self.floor, 0.0)
         return pos * self.scale, p.world[self.bone]
+
+
+class TrackerBridge:
+    """A bridge sending trackers to `target` over UDP; `head` says whether a head tracker is placed too."""
+
+    head = False
+
+    def __init__(self, target: tuple[str, int], floor: float | None = None, scale: float = 1.0):
+        self.target = f"{target[0]}:{target[1]}"
+        self.client = UDPClient(*target)
+        self.floor, self.scale = floor, scale
+        self.placements: dict[str, Placement] = {}
+
+    @classmethod
+    def from_args(cls, args) -> TrackerBridge:
+        return cls(parse_target(args.to), floor_option(args.floor), scale_option(args.scale))
+
+    def place(self, frame, body) -> tuple[np.ndarray, np.ndarray]:
+        """Tracker positions and world rotations of `body` (the layout's placement made on first use)."""
+        place = self.placements.get(frame.layout)
+        if place is None:
+            place = self.placements[frame.layout] = Placement(humanoid.skeleton(frame.layout), self.floor,
+                                                              self.scale, self.head)
+        return place(humanoid.pose(place.sk, body.joints, body.orient))

@@ -10,13 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
-from pythonosc.udp_client import UDPClient
 
 from physkel.service.bridges import humanoid
-from physkel.service.bridges.follow import parse_target
-from physkel.service.bridges.trackers import TRACKERS, Placement, floor_option, scale_option
+from physkel.service.bridges.trackers import TRACKERS, TrackerBridge, tracker_options
 from physkel.service.bridges.vmc import message
-from physkel.service.bridges.vrchat import tracker_options
 
 DEFAULT_TO = "127.0.0.1:39570"
 ENABLE_TRACKER, DISABLE = 1, 0
@@ -27,24 +24,17 @@ def options(p) -> None:
 
 
 def make(args) -> VMT:
-    return VMT(parse_target(args.to), floor_option(args.floor), scale_option(args.scale))
+    return VMT.from_args(args)
 
 
-class VMT:
+class VMT(TrackerBridge):
     def __init__(self, target: tuple[str, int], floor: float | None = None, scale: float = 1.0):
-        self.target = f"{target[0]}:{target[1]}"
-        self.client = UDPClient(*target)
-        self.floor, self.scale = floor, scale
-        self.placements: dict[str, Placement] = {}
+        super().__init__(target, floor, scale)
         self.continuity = humanoid.Continuity(len(TRACKERS))
         self.enabled = False
 
     def send(self, frame, body) -> None:
-        place = self.placements.get(frame.layout)
-        if place is None:
-            place = self.placements[frame.layout] = Placement(humanoid.skeleton(frame.layout), self.floor,
-                                                              self.scale, head=False)
-        pos, rot = place(humanoid.pose(place.sk, body.joints, body.orient))
+        pos, rot = self.place(frame, body)
         values = np.concatenate([pos, self.continuity(humanoid.quaternions(rot))], axis=1).tolist()
         bundle = OscBundleBuilder(IMMEDIATELY)
         for index, v in enumerate(values):

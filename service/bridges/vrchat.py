@@ -6,31 +6,21 @@ bundle to VRChat (port 9000 by default) with
     /tracking/trackers/head/position, /rotation   (for VRChat to align its tracking space with ours)
 
 as VRChat specifies them: Unity's axes (left-handed, +y up), metres, the floor at y = 0, rotations as Unity
-Euler angles in degrees (Z, then X, then Y). At most RATE frames a second are sent. A body that vanishes
-is simply no longer sent (VRChat lets its trackers time out)."""
+Euler angles in degrees (Z, then X, then Y). At most RATE frames a second of the sensor's time are sent
+(a frame less than 1/RATE after the last one sent is left out; counted on the frames' `t`, so what is sent
+does not depend on how Zenoh happened to bunch the frames; a replay at speed S > 1 is sent S times as
+fast). A body that vanishes is simply no longer sent (VRChat lets its trackers time out)."""
 from __future__ import annotations
 
-import time
-
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
-from pythonosc.udp_client import UDPClient
 
 from physkel.service.bridges import humanoid
-from physkel.service.bridges.follow import parse_target
-from physkel.service.bridges.trackers import Placement, floor_option, scale_option
+from physkel.service.bridges.trackers import TrackerBridge, tracker_options
 from physkel.service.bridges.vmc import message
 
 DEFAULT_TO = "127.0.0.1:9000"
 RATE = 60.0       # Hz, the most VRChat is sent
-
-
-def tracker_options(p, default_to: str) -> None:
-    p.add_argument("--to", default=default_to, metavar="HOST:PORT",
-                   help="where the OSC input listens (default %(default)s)")
-    p.add_argument("--floor", default="auto", metavar="auto|METRES",
-                   help="the sensor's height above the floor (default auto: from the lowest ankle of the first frames)")
-    p.add_argument("--scale", default="1.0", metavar="FACTOR",
-                   help="scale positions about the floor below the sensor (avatar height / your height; default 1)")
+SLACK = 1e-4      # s: frame times are float32 on the wire; a 60 Hz source's frames are all sent
 
 
 def options(p) -> None:
@@ -38,28 +28,23 @@ def options(p) -> None:
 
 
 def make(args) -> VRChat:
-    return VRChat(parse_target(args.to), floor_option(args.floor), scale_option(args.scale))
+    return VRChat.from_args(args)
 
 
-class VRChat:
+class VRChat(TrackerBridge):
+    head = True
+
     def __init__(self, target: tuple[str, int], floor: float | None = None, scale: float = 1.0):
-        self.target = f"{target[0]}:{target[1]}"
-        self.client = UDPClient(*target)
-        self.floor, self.scale = floor, scale
-        self.placements: dict[str, Placement] = {}
-        self.next_at = 0.0
+        super().__init__(target, floor, scale)
+        self.last_t: float | None = None
         self.addresses = [str(i + 1) for i in range(8)] + ["head"]
 
     def send(self, frame, body) -> None:
-        now = time.monotonic()
-        if now < self.next_at:
-            return
-        self.next_at = max(self.next_at + 1.0 / RATE, now)
-        place = self.placements.get(frame.layout)
-        if place is None:
-            place = self.placements[frame.layout] = Placement(humanoid.skeleton(frame.layout), self.floor,
-                                                              self.scale, head=True)
-        pos, rot = place(humanoid.pose(place.sk, body.joints, body.orient))
+        t = float(frame.t)
+        if self.last_t is not None and self.last_t <= t < self.last_t + 1.0 / RATE - SLACK:
+            return                     # too soon after the last frame sent (time going back: a new source)
+        self.last_t = t
+        pos, rot = self.place(frame, body)
         euler = humanoid.unity_euler(rot)
         bundle = OscBundleBuilder(IMMEDIATELY)
         for a, p, e in zip(self.addresses, pos.tolist(), euler.tolist()):
