@@ -1,10 +1,11 @@
 """The avatar bridges end to end: a real daemon subprocess replays a real recording, a real bridge
 subprocess follows it, and a real python-osc UDP server on 127.0.0.1 receives what the bridge sends: OSC
-names and argument types, unit quaternions, the frame rate counted over a window of received datagrams,
-VMC's local rotations composed down the hierarchy against the corrected skeleton's bone directions, and
+names and argument types, unit quaternions, one bundle per corrected frame (matched by its time or its
+joints), VRChat's 60 Hz cap on the frames' time, VMC's local rotations composed down the hierarchy against the corrected skeleton's bone directions, and
 the life cycle (a body that vanishes is said to be gone, the daemon restarting, exit 0 on SIGTERM)."""
 import json
 import threading
+from collections import Counter
 import time
 
 import numpy as np
@@ -16,10 +17,12 @@ from pythonosc.osc_bundle import OscBundle
 from pythonosc.osc_packet import OscPacket
 
 from physkel.dynamics.layouts import KINECT_V2
+from physkel.dynamics.api import forward_kinematics
+from physkel.dynamics.model import Data
 from physkel.dynamics.orientation import template
 from physkel.service.protocol import decode_frame
 
-from service_helpers import FIXTURE, Collector, endpoint, free_port, physkel, session, terminate, wait_alive
+from service_helpers import FIXTURE, REPO, collecting_frames, endpoint, free_port, physkel, terminate
 
 M = np.diag([-1.0, 1.0, 1.0])   # sensor -> Unity
 UP, DOWN, LEFT, RIGHT = (0, 1, 0), (0, -1, 0), (-1, 0, 0), (1, 0, 0)   # Unity, an avatar facing +z
@@ -39,6 +42,9 @@ VMC_BONES = {
     **{f"{s}LowerLeg": (f"{s}UpperLeg", DOWN, (f"Knee{s}", f"Ankle{s}")) for s in ("Left", "Right")},
     **{f"{s}Foot": (f"{s}LowerLeg", d, (f"Ankle{s}", f"Foot{s}")) for s, d in (("Left", FOOT_L), ("Right", FOOT_R))},
 }
+# VRChat and VMT bundles carry no time: they are matched to frames by their joints, so the recording must be
+# longer than the test (a second lap would repeat the first one's joints)
+SAMPLE = REPO / "service/samples/Ges01_wavehand.csv"
 LIMBS = [n for n in VMC_BONES if any(k in n for k in ("Arm", "Hand", "Leg", "Foot"))]
 
 
@@ -96,20 +102,14 @@ def receiver():
     r.close()
 
 
-def serve(port, sensor):
+def serve(port, sensor, recording=FIXTURE):
     """The daemon replaying a real Kinect v2 recording at its own pace, looped (time running on)."""
-    return ["serve", "--source", f"replay:{FIXTURE}?speed=1&loop=1",
+    return ["serve", "--source", f"replay:{recording}?speed=1&loop=1",
             "--listen", endpoint(port), "--sensor-id", sensor]
 
 
 def bridge(kind, port, sensor, udp, *extra):
     return ["bridge", kind, "--connect", endpoint(port), "--sensor-id", sensor, "--to", f"127.0.0.1:{udp}", *extra]
-
-
-def rate(times) -> float:
-    """Datagrams per second over the received window (count, not timing of any single one)."""
-    assert times[-1] - times[0] >= 2.0, "a window of at least 2 s"
-    return (len(times) - 1) / (times[-1] - times[0])
 
 
 def rotation(q):
@@ -191,17 +191,9 @@ def test_vmc_bones_types_rate_composed_rotations_mirror_gone_and_daemon_restart(
         with physkel(*bridge("vmc", port, sensor, receiver.port)) as plain, \
                 physkel(*bridge("vmc", port, sensor, mirrored.port, "--mirror")) as mirror:
             with physkel(*serve(port, sensor)) as daemon:      # the bridges first: nobody to join yet
-                s = session(connect=[endpoint(port)])
-                try:
-                    assert wait_alive(s, sensor, timeout=120)   # a first run compiles the kernels
-                    frames = Collector()
-                    sub = s.declare_subscriber(f"physkel/{sensor}/frames", frames)
-                    assert frames.wait(1, timeout=30)
+                with collecting_frames(port, sensor) as frames:
                     first = len(receiver.datagrams)     # bundles from here on have their frame collected too
                     assert receiver.wait(first + 70, timeout=40) and mirrored.wait(first + 70, timeout=10)
-                    sub.undeclare()
-                finally:
-                    s.close()
                 assert terminate(daemon)[0] == 0     # the body vanishes with the daemon: said a second later
             time.sleep(1.6)
             corrected = corrected_by_time(frames)
@@ -212,8 +204,8 @@ def test_vmc_bones_types_rate_composed_rotations_mirror_gone_and_daemon_restart(
             assert plain.poll() is None
             assert terminate(plain)[0] == 0 and terminate(mirror)[0] == 0
             stderr = plain.communicate()[1]
-        posed = [at for at, m in bundles if m[-2][2][0] == 1]
-        assert rate(posed) >= 25
+        sent = Counter(m[-1][2][0] for _, m in bundles if m[-2][2][0] == 1)     # /VMC/Ext/T of posed bundles
+        assert len(corrected) >= 70 and all(sent[float(np.float32(f.t))] == 1 for f in corrected.values())
         worst, checked = check_vmc(bundles, corrected)
         assert checked >= 0.8 * len(bundles[first + 1:]) and worst < 3.0
         assert bundles[-1][1][-2][2] == [0, 0, 0, 0]           # gone, said once the frames stopped
@@ -241,74 +233,96 @@ def test_vrchat_and_vmt_trackers(receiver):
     port, sensor = free_port(), "avr"
     vmt = Receiver()
     try:
-        with physkel(*serve(port, sensor)) as daemon, \
+        with physkel(*serve(port, sensor, SAMPLE)) as daemon, \
                 physkel(*bridge("vrchat", port, sensor, receiver.port, "--floor", "1.25", "--scale", "1.1")) as br, \
                 physkel(*bridge("vmt", port, sensor, vmt.port, "--floor", "0.8")) as bt:
-            s = session(connect=[endpoint(port)])
-            try:
-                assert wait_alive(s, sensor, timeout=120)   # a first run compiles the kernels
-                frames = Collector()
-                sub = s.declare_subscriber(f"physkel/{sensor}/frames", frames)
-                assert frames.wait(1, timeout=30)
+            with collecting_frames(port, sensor) as frames:
                 first = len(receiver.datagrams)         # bundles from here on have their frame collected too
                 assert receiver.wait(first + 70, timeout=40) and vmt.wait(70, timeout=10)
-                sub.undeclare()
-            finally:
-                s.close()
             assert terminate(daemon)[0] == 0           # the body vanishes with the daemon
             time.sleep(1.6)
             assert terminate(br)[0] == 0 and terminate(bt)[0] == 0
-        check_vrchat(receiver.bundles(), first, list(map(decode_frame, frames.payloads)))
-        check_vmt(vmt.bundles())
+        corrected = list(map(decode_frame, frames.payloads))
+        assert np.diff([f.t for f in corrected]).min() >= 1 / 60        # slower than VRChat's cap: all sent
+        check_vrchat(receiver.bundles(), corrected)
+        check_vmt(vmt.bundles(), corrected)
     finally:
         vmt.close()
 
 
-def check_vrchat(bundles, first, corrected):
+TRACKER_JOINTS = ("SpineBase", "SpineShoulder", "AnkleLeft", "AnkleRight", "KneeLeft", "KneeRight", "ElbowLeft",
+                  "ElbowRight", "Head")     # where trackers 1-8 and the head sit
+
+
+def frame_of(positions, corrected, floor: float, scale: float) -> int | None:
+    """The index of the corrected frame whose joints the trackers' positions (n, 3; Unity axes, lifted by
+    `floor` and scaled) are, or None when none is within 1e-4 m."""
+    at = [KINECT_V2.index(j) for j in TRACKER_JOINTS[:len(positions)]]
+    expect = np.array([f.bodies[0].joints[at] for f in corrected], float) @ M    # (frames, n, 3) Unity
+    err = np.abs(expect - (np.asarray(positions) / scale - (0, floor, 0))).max(axis=(1, 2))
+    i = int(np.argmin(err))
+    return i if err[i] <= 1e-4 else None
+
+
+def check_vrchat(bundles, corrected):
+    """Names, types and ranges of every bundle; one bundle per collected frame, its trackers where the
+    frame's joints are; rotations: the upper arm (tracker 7) and the hip (tracker 1) turn the T-pose
+    directions onto the corrected bones."""
     expected = [f"/tracking/trackers/{n}/{w}" for n in [*map(str, range(1, 9)), "head"]
                 for w in ("position", "rotation")]
+    n = KINECT_V2.index
+    sent = Counter()
     for _, messages in bundles:
         assert [a for a, _, _ in messages] == expected
         assert all(tags == ",fff" for _, tags, _ in messages)
         assert all(0 <= v < 360 for a, _, args in messages if a.endswith("rotation") for v in args)
-    r = rate([at for at, _ in bundles])
-    assert 25 <= r <= 61
-    # positions: Unity axes, lifted by the floor and scaled; rotations: the upper arm (tracker 7) and the
-    # hip (tracker 1) turn the T-pose directions onto the corrected bones
-    bundles = bundles[first + 1:]
-    n = KINECT_V2.index
-    at = [n(j) for j in ("SpineBase", "SpineShoulder", "AnkleLeft", "AnkleRight", "KneeLeft", "KneeRight",
-                         "ElbowLeft", "ElbowRight", "Head")]
-    expect = np.array([f.bodies[0].joints[at] for f in corrected], float) @ M    # (frames, 9, 3) Unity
-    checked = 0
-    for _, messages in bundles:
         got = dict((a, np.array(args)) for a, _, args in messages)
-        pos = np.array([got[f"/tracking/trackers/{a}/position"] for a in [*map(str, range(1, 9)), "head"]])
-        err = np.abs(expect - (pos / 1.1 - (0, 1.25, 0))).max(axis=(1, 2))
-        i = int(np.argmin(err))
-        if err[i] > 1e-4:       # every tracker where its joint is, lifted by the floor and scaled
+        pos = [got[f"/tracking/trackers/{a}/position"] for a in [*map(str, range(1, 9)), "head"]]
+        i = frame_of(pos, corrected, floor=1.25, scale=1.1)
+        if i is None:          # a frame sent before the test's subscriber joined
             continue
+        sent[i] += 1
         j = corrected[i].bodies[0].joints.astype(float)
         arm = M @ (j[n("ElbowLeft")] - j[n("ShoulderLeft")])
         assert angle(unity_euler_matrix(got["/tracking/trackers/7/rotation"]) @ LEFT, arm) < 3.0
         spine = M @ (j[n("SpineMid")] - j[n("SpineBase")])
         assert angle(unity_euler_matrix(got["/tracking/trackers/1/rotation"]) @ UP, spine) < 10.0
-        checked += 1
-    assert checked >= 0.8 * len(bundles)
+    assert len(corrected) >= 70 and [sent[i] for i in range(len(corrected))] == [1] * len(corrected)
 
 
-def check_vmt(bundles):
+def check_vmt(bundles, corrected):
     on = [(at, m) for at, m in bundles if m[0][2][1] == 1]
     for _, messages in bundles:
         assert [a for a, _, _ in messages] == ["/VMT/Room/Unity"] * 8
         assert all(tags == ",ii" + "f" * 8 for _, tags, _ in messages)
         assert [args[0] for _, _, args in messages] == list(range(8))
         assert all(args[2] == 0.0 and abs(np.linalg.norm(args[6:]) - 1) < 1e-5 for _, _, args in messages)
-    assert len(on) >= 60 and rate([at for at, _ in on]) >= 25
+    sent = Counter(frame_of([args[3:6] for _, _, args in m], corrected, floor=0.8, scale=1.0) for _, m in on)
+    assert [sent[i] for i in range(len(corrected))] == [1] * len(corrected)    # one bundle per frame
     feet = np.array([[m[2][2][4], m[3][2][4]] for _, m in on])      # y of the feet trackers
     assert (feet > 0.8 - 1.5).all() and (feet < 0.8 + 0.5).all()
     assert bundles[-1][1][0][2][1] == 0 and all(args[1] == 0 for _, _, args in bundles[-1][1])
     assert sum(m[0][2][1] == 0 for _, m in bundles) == 1         # disabled once
+
+
+def test_vrchat_sends_at_most_60_frames_a_second_of_sensor_time(receiver):
+    """Frames every 1/240 s of sensor time: every fourth is sent; at 30 Hz every one (no wall clock in it)."""
+    from physkel.dynamics.frames import CorrectedBody, CorrectedFrame
+    from physkel.dynamics.orientation import Orientation
+    from physkel.service.bridges.vrchat import VRChat
+
+    model = template("kinect_v2")
+    joints = forward_kinematics(model, Data(model), model.neutral()).astype(np.float32)
+    orient = Orientation(KINECT_V2).pose(model.neutral(), joints.astype(np.float64)).astype(np.float32)
+    body = CorrectedBody(1, joints, joints, np.zeros(25, np.uint8), np.zeros(25, np.float32), orient=orient)
+    bridge = VRChat(("127.0.0.1", receiver.port), floor=1.0)
+    for k in range(240):                                      # one second at 240 Hz
+        bridge.send(CorrectedFrame(k, float(np.float32(k / 240)), "kinect_v2", "s", (body,)), body)
+    for k in range(30):                                       # a new source (time back to 0), 30 Hz
+        bridge.send(CorrectedFrame(k, float(np.float32(k / 30)), "kinect_v2", "s", (body,)), body)
+    assert receiver.wait(90, timeout=10)
+    time.sleep(0.3)
+    assert len(receiver.datagrams) == 60 + 30
 
 
 def test_body_selection():
