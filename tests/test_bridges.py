@@ -1,8 +1,9 @@
 """The avatar bridges end to end: a real daemon subprocess replays a real recording, a real bridge
 subprocess follows it, and a real python-osc UDP server on 127.0.0.1 receives what the bridge sends: OSC
 names and argument types, unit quaternions, one bundle per corrected frame (matched by its time or its
-joints), VRChat's 60 Hz cap on the frames' time, VMC's local rotations composed down the hierarchy against the corrected skeleton's bone directions, and
-the life cycle (a body that vanishes is said to be gone, the daemon restarting, exit 0 on SIGTERM)."""
+joints), VRChat's 60 Hz cap on the frames' time, VMC's local rotations composed down the hierarchy
+against the corrected skeleton's bone directions, and the life cycle (a body that vanishes is said to be
+gone, the daemon restarting, exit 0 on SIGTERM). Rates in Hz are benchmarks/latency.py's."""
 import json
 import threading
 from collections import Counter
