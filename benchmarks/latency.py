@@ -1,8 +1,10 @@
 """End-to-end latency at 30 Hz: a sensor frame reaching the daemon to the subscriber's callback, for 1
 and 6 bodies, next to a bare Zenoh put -> callback of the same payload size between two processes in
 the same run; what an avatar bridge (`physkel bridge vmc`) adds: the sensor frame to its OSC datagram
-arriving over UDP, next to a bare subscriber of the same daemon in the same run; and start-up to the
-first published frame with a warm kernel cache.
+arriving over UDP, next to a bare subscriber of the same daemon in the same run; the rates the avatar
+bridges send at (VMC, VRChat, VMT) beside the daemon's frame rate; how long a late joiner waits for its
+first frame (physkel/<sensor>/latest) beside the stream's period; and start-up to the first published
+frame with a warm kernel cache.
 
     python benchmarks/latency.py [--seconds 10]
 
@@ -140,6 +142,92 @@ def bridge_latency(seconds: float) -> tuple[list[float], list[float]]:
     return sub[30:], lat[30:]
 
 
+def bridge_rates(seconds: float) -> tuple[float, dict[str, float]]:
+    """Frames a second the daemon publishes and datagrams a second each avatar bridge sends (VMC, VRChat,
+    VMT following the same daemon), counted over the same `seconds`."""
+    port = free_port()
+    procs = [subprocess.Popen([sys.executable, "-m", "physkel", "serve", "--source", f"replay:{SAMPLE}?loop=1",
+                               "--sensor-id", "rates", "--listen", endpoint(port)],
+                              cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    sockets = {}
+    for kind in ("vmc", "vrchat", "vmt"):
+        udp = sockets[kind] = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        udp.bind(("127.0.0.1", 0))
+        udp.setblocking(False)
+        procs.append(subprocess.Popen([sys.executable, "-m", "physkel", "bridge", kind, "--connect", endpoint(port),
+                                       "--sensor-id", "rates", "--to", f"127.0.0.1:{udp.getsockname()[1]}"],
+                                      cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    counts = dict.fromkeys(sockets, 0)
+    frames = [0]
+    try:
+        with session(connect=[endpoint(port)]) as s:
+            s.declare_subscriber("physkel/rates/frames", lambda _: frames.__setitem__(0, frames[0] + 1))
+            end = time.monotonic() + 120                  # until every bridge sends, then `seconds` of it
+            while time.monotonic() < end and not all(_drain(u) for u in sockets.values()):
+                time.sleep(0.05)
+            frames[0] = 0
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < seconds:
+                for kind, udp in sockets.items():
+                    counts[kind] += _drain(udp)
+                time.sleep(0.01)
+            took = time.monotonic() - t0
+            published = frames[0] / took
+    finally:
+        for proc in reversed(procs):
+            proc.terminate()
+            proc.wait(10)
+        for udp in sockets.values():
+            udp.close()
+    return published, {kind: n / took for kind, n in counts.items()}
+
+
+def _drain(udp: socket.socket) -> int:
+    n = 0
+    while True:
+        try:
+            udp.recv(65536)
+        except BlockingIOError:
+            return n
+        n += 1
+
+
+def late_joiners(n: int = 20, speed: float = 0.05) -> tuple[list[float], float]:
+    """ms from subscribing (physkel's subscribe_frames, which asks physkel/<sensor>/latest) to the first
+    frame, for `n` fresh sessions joining a daemon whose replay is slowed to `speed` (a frame every
+    1/(30 speed) s, so that the stream alone could not answer fast); and that stream period in ms."""
+    import threading
+
+    from physkel.service import transport
+
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "physkel", "serve", "--source",
+                             f"replay:{SAMPLE}?loop=1&speed={speed}", "--sensor-id", "late", "--listen", endpoint(port)],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    took: list[float] = []
+    try:
+        with session(connect=[endpoint(port)]) as s:        # wait for the stream
+            first = threading.Event()
+            s.declare_subscriber("physkel/late/frames", lambda _: first.set())
+            first.wait(120)
+        for _ in range(n):
+            with session(connect=[endpoint(port)]) as joiner:
+                time.sleep(0.3)                               # up and routed
+                arrived: list[float] = []
+                t0 = time.monotonic()
+                sub = transport.subscribe_frames(joiner, "physkel/late",
+                                                 lambda _: arrived or arrived.append(time.monotonic()))
+                while not arrived and time.monotonic() - t0 < 5:
+                    time.sleep(0.001)
+                sub.undeclare()
+                if arrived:
+                    took.append((arrived[0] - t0) * 1e3)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    return took, 1e3 / (30 * speed)
+
+
 def bare_latency(size: int, seconds: float) -> list[float]:
     port = free_port()
     proc = subprocess.Popen([sys.executable, "-c", BARE_PUBLISHER, str(port), str(size), str(seconds + 2)])
@@ -207,6 +295,16 @@ def main() -> None:
     print(f"bridge vmc, 1 body ({len(osc)} frames): sensor frame to UDP datagram p50 {o50 * 1e3:.0f} us, p99 "
           f"{o99 * 1e3:.0f} us; the same frames to a bare subscriber of the same daemon p50 {s50 * 1e3:.0f} us, "
           f"p99 {s99 * 1e3:.0f} us; the bridge adds p50 {a50 * 1e3:.0f} us, p99 {a99 * 1e3:.0f} us per frame")
+    published, rates = bridge_rates(args.seconds)
+    print(f"bridge rates over {args.seconds:.0f} s: the daemon publishes {published:.1f} frames/s; VMC sends "
+          f"{rates['vmc']:.1f}/s, VRChat {rates['vrchat']:.1f}/s (capped at 60 Hz of sensor time), VMT "
+          f"{rates['vmt']:.1f}/s (ratios to the daemon: {rates['vmc'] / published:.2f}, "
+          f"{rates['vrchat'] / published:.2f}, {rates['vmt'] / published:.2f})")
+    joins, period = late_joiners()
+    if joins:
+        j50, j99 = np.percentile(joins, (50, 99))
+        print(f"late joiner, time to first frame ({len(joins)} joins): p50 {j50:.1f} ms, p99 {j99:.1f} ms; the "
+              f"stream's period {period:.0f} ms (target <= 100 ms); stream latency p50 {s50:.2f} ms above")
     hot, paced = paced_step_cost()
     print(f"pipeline step + encode of one 1-body frame in-process: {hot:.0f} us back to back, {paced:.0f} us "
           f"paced at 30 Hz (idle between frames leaves caches cold)")

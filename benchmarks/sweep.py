@@ -238,15 +238,15 @@ FILTERS = tuple(f"Holt {p}" for p in HOLT_PRESETS) + ("1-euro",)
 
 
 def run_online(rec: Recording, settings) -> list[CorrectedFrame]:
-    """What `physkel correct --mode online` computes (service/batch.py correct_file)."""
-    from physkel.dynamics.online import Pipeline
-    return Pipeline(settings, rec.layout, rec.sensor).run(rec)
+    """What `physkel correct --mode online` computes: service/batch.py's correct_frames itself."""
+    from physkel.service.batch import correct_frames
+    return correct_frames(rec, "online", settings)[0]
 
 
 def run_offline(rec: Recording, settings) -> list[CorrectedFrame]:
-    """What `physkel correct --mode offline` computes (service/batch.py correct_file)."""
-    from physkel.dynamics.offline import correct_recording
-    return correct_recording(rec, settings)[0]
+    """What `physkel correct --mode offline` computes: service/batch.py's correct_frames itself."""
+    from physkel.service.batch import correct_frames
+    return correct_frames(rec, "offline", settings)[0]
 
 
 def correct_settings(online_overrides: dict, offline_overrides: dict) -> tuple[object, object]:

@@ -37,11 +37,29 @@ def read_input(path: str):
     return to_input_recording(path) if is_physkel_recording(path) else read_recording(path)
 
 
+def correct_frames(rec, mode: str, settings) -> tuple[list, int, int | None, str | None]:
+    """Correct a read recording as `physkel correct --mode MODE` does (online: what the service publishes,
+    `settings` an OnlineSettings; offline: the paper's method, `settings` a Settings). Returns the frames,
+    the repaired joint-frames, the repaired intervals (offline, else None) and how gravity was found
+    (offline, else None). benchmarks/sweep.py measures exactly this."""
+    from physkel.dynamics.frames import REPAIRED
+
+    if mode == "online":
+        from physkel.dynamics.online import Pipeline
+
+        frames = Pipeline(settings, rec.layout, rec.sensor).run(rec)
+        return frames, sum(int((b.state == REPAIRED).sum()) for f in frames for b in f.bodies), None, None
+    from physkel.dynamics.offline import correct_recording
+
+    frames, results, how = correct_recording(rec, settings)
+    return (frames, sum(int((r.out_state == REPAIRED).sum()) for r in results),
+            sum(len(r.intervals) for r in results), how)
+
+
 def correct_file(src: str | Path, dst: str | Path, config: dict, mode: str,
                  note: Callable[[str], None] | None = None) -> FileResult:
     """Read any recording we read, correct it (offline: the paper's method; online: what the service
     publishes) and write the physkel recording `dst`. Bad input raises ValueError (one line)."""
-    from physkel.dynamics.frames import REPAIRED
     from physkel.service.config import online_settings, settings
     from physkel.service.recording import RecordingWriter
 
@@ -50,18 +68,8 @@ def correct_file(src: str | Path, dst: str | Path, config: dict, mode: str,
     t1 = time.perf_counter()
     if note:
         note(f"read {len(rec.frames)} frames ({rec.layout}) from {src} in {t1 - t0:.2f} s")
-    intervals = how = None
-    if mode == "online":
-        from physkel.dynamics.online import Pipeline
-
-        frames = Pipeline(online_settings(config), rec.layout, rec.sensor).run(rec)
-        repaired = sum(int((b.state == REPAIRED).sum()) for f in frames for b in f.bodies)
-    else:
-        from physkel.dynamics.offline import correct_recording
-
-        frames, results, how = correct_recording(rec, settings(config))
-        intervals = sum(len(r.intervals) for r in results)
-        repaired = sum(int((r.out_state == REPAIRED).sum()) for r in results)
+    frames, repaired, intervals, how = correct_frames(
+        rec, mode, online_settings(config) if mode == "online" else settings(config))
     t2 = time.perf_counter()
     if note:
         note(f"corrected in {t2 - t1:.2f} s: " + (
