@@ -27,6 +27,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from physkel.drivers import DriverError
 from physkel.drivers.usb import LEDS, MAX_TILT, MotorState
 
 ENV_LIB = "PHYSKEL_FREENECT_LIB"
@@ -64,7 +65,7 @@ EVENT_TIMEOUT = 0.1     # s per freenect_process_events_timeout: stop() is notic
 TILT_PERIOD = 0.1       # s between accelerometer reads in the event thread
 
 
-class FreenectError(OSError):
+class FreenectError(DriverError):
     """A libfreenect call failed, the device is absent, or the library is missing."""
 
 

@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from physkel.drivers import DriverError
 from physkel.dynamics.frames import INFERRED, NOT_TRACKED, TRACKED, Body, Frame
 from physkel.dynamics.gravity import G
 
@@ -50,7 +51,7 @@ RECORDER_SETTLE = 0.1  # s between oniRecorderStart and the first frame: the rec
                        # recording on (OniRecorder.cpp), frames raised before that are dropped
 
 
-class OpenNI2Error(RuntimeError):
+class OpenNI2Error(DriverError):
     """An OpenNI 2 call failed; the message carries oniGetExtendedError()."""
 
 
@@ -58,7 +59,11 @@ class OpenNI2NotFound(OpenNI2Error):
     """libOpenNI2 could not be found or loaded."""
 
 
-class NiTE2NotFound(RuntimeError):
+class NiTE2Error(DriverError):
+    """A NiTE 2 call failed (its status is in the message)."""
+
+
+class NiTE2NotFound(NiTE2Error):
     """The NiTE 2 folder (libNiTE2.so, NiTE.ini, NiTE2/) is not where we were told to look."""
 
 
@@ -659,7 +664,7 @@ class NiteSource:
     @staticmethod
     def _nite_check(status: int, what: str) -> None:
         if status != NITE_STATUS_OK:
-            raise RuntimeError(f"{what} failed (NiTE status {status})")
+            raise NiTE2Error(f"{what} failed (NiTE status {status})")
 
     def stop(self) -> None:
         self._stop.set()

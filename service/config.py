@@ -26,6 +26,7 @@ DEFAULTS: dict = {
     "logging": {"level": "info", "format": "auto"},
 }
 ENV_PREFIX = "PHYSKEL_"   # PHYSKEL_<SECTION>_<KEY>=<TOML value>, e.g. PHYSKEL_SENSOR_ID='"kinect1"'
+DRIVER_VARIABLES = {"PHYSKEL_OPENNI2_LIB", "PHYSKEL_NITE2_DIR", "PHYSKEL_FREENECT_LIB"}   # the drivers' own
 
 
 
@@ -167,7 +168,7 @@ def from_environment(environ) -> dict:
     """Overrides from PHYSKEL_<SECTION>_<KEY> variables (values in TOML syntax; bare words are strings)."""
     out: dict = {}
     for name, text in environ.items():
-        if not name.startswith(ENV_PREFIX):
+        if not name.startswith(ENV_PREFIX) or name in DRIVER_VARIABLES:
             continue
         rest = name[len(ENV_PREFIX):].lower()
         section = next((s for s in CHECKS if rest.startswith(s + "_")), None)

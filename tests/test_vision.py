@@ -2,6 +2,7 @@
 ../shared only): one body, left and right the right way round in the Kinect camera frame, head above
 pelvis, bone lengths of a human; the depth lifting against a synthetic depth image with holes and a wall
 behind the body; and `video:` of the photographs through a real daemon to a real Zenoh subscriber."""
+import json
 import math
 import os
 import subprocess
@@ -192,14 +193,20 @@ def test_without_the_vision_extra_one_line_says_what_to_install(tmp_path):
 
 
 def test_auto_says_why_each_kind_of_sensor_was_skipped():
-    """No sensor, Kinect or webcam on this machine: auto names all three reasons in one line."""
-    out = subprocess.run([sys.executable, "-m", "physkel", "serve", "--source", "auto"], cwd=REPO,
-                         capture_output=True, text=True, timeout=120,
-                         env={**os.environ, "PHYSKEL_LOGGING_FORMAT": "json"})
-    if out.returncode != 2:
-        pytest.skip("a live sensor is attached here")
-    line = [l for l in out.stderr.splitlines() if l.startswith("physkel serve:")]
-    assert len(line) == 1
+    """No sensor, Kinect or webcam on this machine: auto names all three reasons in one line (exit 2). Only a
+    logged `source_chosen` (auto found a live sensor, and serves it until killed) skips the test."""
+    try:
+        out = subprocess.run([sys.executable, "-m", "physkel", "serve", "--source", "auto"], cwd=REPO,
+                             capture_output=True, text=True, timeout=120,
+                             env={**os.environ, "PHYSKEL_LOGGING_FORMAT": "json"})
+        code, stderr = out.returncode, out.stderr
+    except subprocess.TimeoutExpired as e:
+        code, stderr = None, e.stderr.decode() if isinstance(e.stderr, bytes) else e.stderr or ""
+    if any(json.loads(l).get("event") == "source_chosen" for l in stderr.splitlines() if l.startswith("{")):
+        pytest.skip("a live sensor is attached here: auto chose it")
+    assert code == 2 and "Traceback" not in stderr, stderr[-2000:]
+    line = [l for l in stderr.splitlines() if l.startswith("physkel serve:")]
+    assert len(line) == 1, stderr[-2000:]
     for kind in ("NiTE2:", "libfreenect", "webcam"):
         assert kind in line[0]
 

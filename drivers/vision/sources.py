@@ -21,6 +21,7 @@ from urllib.parse import parse_qs
 import numpy as np
 
 from physkel.dynamics.frames import Frame
+from physkel.drivers import DriverError
 from physkel.drivers.vision import require_cv2, require_mediapipe
 from physkel.drivers.vision.tracker import PoseTracker, intrinsics_for
 
@@ -100,7 +101,7 @@ class WebcamSource(_Tracked):
         ok, bgr = self._cap.read()
         t = time.monotonic()
         if not ok:
-            raise RuntimeError(f"{self.sensor}: no image (unplugged?)")
+            raise DriverError(f"{self.sensor}: no image (unplugged?)")
         if self._intrinsics is None:
             self._intrinsics = intrinsics_for(bgr.shape[1], bgr.shape[0])
         return t, self._cv2.cvtColor(bgr, self._cv2.COLOR_BGR2RGB), None, self._intrinsics
