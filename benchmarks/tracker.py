@@ -25,7 +25,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 from service_helpers import Collector, endpoint, free_port, physkel, session, terminate, wait_alive   # noqa: E402
-from test_freenect import colour_image, fakenect_env, make_dump                                      # noqa: E402
+from fakenect_dump import colour_image, fakenect_env, make_dump                                      # noqa: E402
 
 SHARED = REPO.parent / "shared" / "data"
 
@@ -120,6 +120,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=15.0)
     args = ap.parse_args()
     rgb = colour_image(SHARED)
+    if rgb is None:
+        raise SystemExit(f"{SHARED / 'images' / 'coco'}: the photograph is not there")
     os.sched_setaffinity(0, {0})
     print(f"tracker on one core (CPU 0), 640x480, {args.frames} frames; load average {os.getloadavg()[0]:.1f}")
     bare = bare_network()

@@ -4,8 +4,8 @@ Debian's library (`apt-get install libfreenect0.5`).
 
 The library is loaded by its soname, libfreenect.so.0.5, so the dynamic linker's search applies:
 LD_LIBRARY_PATH=/usr/lib/x86_64-linux-gnu/fakenect selects fakenect, libfreenect's drop-in replacement
-that replays a recorded dump (FAKENECT_PATH names its folder: INDEX.txt listing r-/d-/a- files; see
-`write_fakenect_frame`). PHYSKEL_FREENECT_LIB names another copy.
+that replays a recorded dump (FAKENECT_PATH names its folder: INDEX.txt listing r-/d-/a- files; the tests
+write theirs with tests/fakenect_dump.py). PHYSKEL_FREENECT_LIB names another copy.
 
 One motor path: libfreenect opens the Kinect's motor sub-device itself (claiming its USB interface), so
 while a `Camera` is open its accelerometer, tilt and LED go through libfreenect (`FreenectMotor`); when
@@ -21,7 +21,6 @@ import os
 import threading
 import time
 from ctypes import POINTER, Structure, byref, c_double, c_int, c_int8, c_int16, c_int32, c_uint32, c_void_p
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -33,14 +32,12 @@ from physkel.drivers.usb import LEDS, MAX_TILT, MotorState
 ENV_LIB = "PHYSKEL_FREENECT_LIB"
 SONAME = "libfreenect.so.0.5"
 APT_PACKAGES = "libfreenect0.5"
-FAKENECT_DIR = "/usr/lib/x86_64-linux-gnu/fakenect"
 
 # libfreenect.h enums
 DEVICE_MOTOR, DEVICE_CAMERA = 0x01, 0x02
 RESOLUTION_MEDIUM = 1
 VIDEO_RGB = 0
 DEPTH_REGISTERED = 4
-DEPTH_NO_VALUE = 0                      # FREENECT_DEPTH_MM_NO_VALUE
 LOG_ERROR = 1
 COUNTS_PER_G = 819.0                    # FREENECT_COUNTS_PER_G
 WIDTH, HEIGHT = 640, 480
@@ -60,9 +57,11 @@ DEPTH_TO_RGB_R = np.array([[0.999846, 0.001264, -0.017487],
                            [0.017470, 0.012275, 0.999772]])
 DEPTH_TO_RGB_T = np.array([0.019985, -0.000744, -0.010917])
 DISPARITY_A, DISPARITY_B = -0.0030711016, 3.3309495161
+_RGB_INTRINSICS, _DEPTH_INTRINSICS = np.array(KINECT_V1_RGB), np.array(KINECT_V1_DEPTH)   # once, not per frame
 
 EVENT_TIMEOUT = 0.1     # s per freenect_process_events_timeout: stop() is noticed within this
 TILT_PERIOD = 0.1       # s between accelerometer reads in the event thread
+RING = 3                # frames read() cycles through (see Camera)
 
 
 class FreenectError(DriverError):
@@ -207,8 +206,11 @@ class CameraFrame(NamedTuple):
 class Camera:
     """An open Kinect v1 through libfreenect: colour (RGB, 640x480) and depth registered to it (mm), 30 Hz
     each, delivered by libfreenect's callbacks on an event thread started here, which also reads the
-    accelerometer every TILT_PERIOD. `read(timeout)` returns the next colour frame with the newest depth
-    (copies: the callers own them). `motor` is the device's FreenectMotor. `close()` stops it all."""
+    accelerometer every TILT_PERIOD. `read(timeout)` returns the next colour frame with the newest depth,
+    copied into the next of RING preallocated slots (nothing is allocated per frame): a frame's arrays stay
+    as they are until RING - 1 further reads, so one reader (read is not for several threads at once) may
+    keep the previous frames while it takes the next. `motor` is the device's FreenectMotor. `close()`
+    stops it all."""
 
     def __init__(self, index: int = 0):
         self._context = _Context()
@@ -225,6 +227,10 @@ class Camera:
         self._new = threading.Condition(self._lock)
         self._rgb = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
         self._depth = np.zeros((HEIGHT, WIDTH), np.uint16)     # as delivered: registered mm, or raw 11-bit
+        self._raw = np.zeros((HEIGHT, WIDTH), np.uint16)       # the reader's copy of raw depth to register
+        self._ring_rgb = np.zeros((RING, HEIGHT, WIDTH, 3), np.uint8)
+        self._ring_depth = np.zeros((RING, HEIGHT, WIDTH), np.uint16)
+        self._slot = 0
         self._rgb_seq = self._depth_seq = 0
         self._rgb_t = 0.0
         self._tilt: MotorState | None = None
@@ -303,10 +309,13 @@ class Camera:
                 raise FreenectError(self._error)
             if self._stopping.is_set():
                 raise FreenectError(f"freenect:{self.index}: closed")
-            rgb, t, depth = self._rgb.copy(), self._rgb_t, self._depth.copy() if self._depth_seq else None
-        if depth is not None and not self.registered:
-            raw, depth = depth, np.empty_like(depth)
-            register_raw(raw, depth)
+            k, self._slot = self._slot, (self._slot + 1) % RING
+            rgb, depth, t = self._ring_rgb[k], self._ring_depth[k] if self._depth_seq else None, self._rgb_t
+            np.copyto(rgb, self._rgb)
+            if depth is not None:
+                np.copyto(depth if self.registered else self._raw, self._depth)
+        if depth is not None and not self.registered:        # outside the lock: the callbacks go on meanwhile
+            register_raw(self._raw, depth)
         return CameraFrame(t, rgb, depth)
 
     def tilt_state(self) -> MotorState | None:
@@ -415,49 +424,4 @@ def register_raw(raw: np.ndarray, out: np.ndarray) -> None:
     """Raw 11-bit Kinect v1 depth (H, W) -> depth in mm on the colour image (H, W) uint16, 0 where unknown:
     each depth pixel back-projected with the depth camera's intrinsics, moved into the colour camera's frame,
     projected with its intrinsics; where two land on one pixel the nearer wins."""
-    _register(raw, out, np.array(KINECT_V1_RGB), np.array(KINECT_V1_DEPTH), DEPTH_TO_RGB_R, DEPTH_TO_RGB_T,
-              DISPARITY_A, DISPARITY_B)
-
-
-def raw_from_mm(depth_mm: np.ndarray) -> np.ndarray:
-    """The raw 11-bit disparity a Kinect v1 reports for depths in mm (the inverse of DISPARITY_A/B; 0 mm ->
-    RAW_NO_VALUE): what a fakenect dump made by fakenect-record holds."""
-    z = np.asarray(depth_mm, dtype=np.float64) / 1000.0
-    with np.errstate(divide="ignore"):
-        raw = np.where(z > 0, (1.0 / np.where(z > 0, z, 1.0) - DISPARITY_B) / DISPARITY_A, RAW_NO_VALUE)
-    return np.clip(np.rint(raw), 0, RAW_NO_VALUE).astype(np.uint16)
-
-
-# --- fakenect dumps ------------------------------------------------------------------------------------------
-
-def write_fakenect_frame(folder: str | os.PathLike, t: float, rgb: np.ndarray | None = None,
-                         depth_raw: np.ndarray | None = None, accel_counts: tuple[int, int, int] | None = None,
-                         timestamp: int = 0) -> None:
-    """Append records to a fakenect dump (the format fakenect-record writes and fakenect replays): a file per
-    record named TYPE-SECONDS-TIMESTAMP-suffix, listed in INDEX.txt; r- a binary PPM (one header line, then
-    640x480x3 bytes), d- a binary PGM (one header line, then 640x480 little-endian uint16 raw 11-bit depth,
-    see raw_from_mm), a- a freenect_raw_tilt_state."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    lines = []
-    if accel_counts is not None:
-        state = _TiltState(*accel_counts, 0, 0)
-        name = f"a-{t:.6f}-{timestamp}.dump"
-        (folder / name).write_bytes(bytes(state))
-        lines.append(name)
-    if depth_raw is not None:
-        depth_raw = np.ascontiguousarray(depth_raw, dtype="<u2")
-        if depth_raw.shape != (HEIGHT, WIDTH):
-            raise ValueError(f"fakenect depth: expected ({HEIGHT}, {WIDTH}), got {depth_raw.shape}")
-        name = f"d-{t:.6f}-{timestamp}.pgm"
-        (folder / name).write_bytes(f"P5 {WIDTH} {HEIGHT} 2047\n".encode() + depth_raw.tobytes())
-        lines.append(name)
-    if rgb is not None:
-        rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
-        if rgb.shape != (HEIGHT, WIDTH, 3):
-            raise ValueError(f"fakenect colour: expected ({HEIGHT}, {WIDTH}, 3), got {rgb.shape}")
-        name = f"r-{t:.6f}-{timestamp}.ppm"
-        (folder / name).write_bytes(f"P6 {WIDTH} {HEIGHT} 255\n".encode() + rgb.tobytes())
-        lines.append(name)
-    with open(folder / "INDEX.txt", "a") as index:
-        index.writelines(line + "\n" for line in lines)
+    _register(raw, out, _RGB_INTRINSICS, _DEPTH_INTRINSICS, DEPTH_TO_RGB_R, DEPTH_TO_RGB_T, DISPARITY_A, DISPARITY_B)

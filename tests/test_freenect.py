@@ -17,55 +17,20 @@ from physkel.drivers import freenect
 from physkel.dynamics.layouts import KINECT_V2
 from physkel.service.protocol import parse_frame
 
+import fakenect_dump
+from fakenect_dump import ACCEL, DEPTH_M, FAKENECT_DIR, fakenect_env, make_dump, raw_from_mm
 from service_helpers import REPO, Collector, endpoint, free_port, physkel, session, terminate, wait_alive
 
-FAKENECT = Path(freenect.FAKENECT_DIR) / freenect.SONAME
-PHOTO = "COCO_val2014_000000000564.jpg"      # a tennis player running at the camera
-DEPTH_M = 3.0                                 # the synthetic scene: everything 3 m from the depth camera
-ACCEL = (0, 809, 128)                         # counts: a Kinect tilted up by ~9 degrees
+FAKENECT = Path(FAKENECT_DIR) / freenect.SONAME
 
 pytestmark = pytest.mark.skipif(not FAKENECT.exists(), reason=f"{FAKENECT} missing: apt-get install libfreenect0.5")
 
 
-def fakenect_env(dump: Path) -> dict:
-    return {"LD_LIBRARY_PATH": f"{freenect.FAKENECT_DIR}:{os.environ.get('LD_LIBRARY_PATH', '')}",
-            "FAKENECT_PATH": str(dump)}
-
-
 def colour_image(shared_data) -> np.ndarray:
-    """The photograph letterboxed into 640x480 RGB."""
-    import cv2
-
-    bgr = cv2.imread(str(shared_data / "images" / "coco" / PHOTO))
-    if bgr is None:
-        pytest.skip(f"{PHOTO} not in ../shared/data/images/coco")
-    scale = min(640 / bgr.shape[1], 480 / bgr.shape[0])
-    small = cv2.resize(bgr, (int(bgr.shape[1] * scale), int(bgr.shape[0] * scale)), interpolation=cv2.INTER_AREA)
-    out = np.zeros((480, 640, 3), np.uint8)
-    y0, x0 = (480 - small.shape[0]) // 2, (640 - small.shape[1]) // 2
-    out[y0:y0 + small.shape[0], x0:x0 + small.shape[1]] = cv2.cvtColor(small, cv2.COLOR_BGR2RGB)
-    return out
-
-
-def make_dump(folder: Path, rgb: np.ndarray, seconds: float) -> np.ndarray:
-    """A fakenect dump of `seconds` at 30 Hz: one colour and one depth file, each record a hard link to
-    them under its own timestamped name (fakenect paces by the names). Returns the raw depth written."""
-    rng = np.random.default_rng(0)
-    depth_mm = np.full((480, 640), int(DEPTH_M * 1000), np.uint16)
-    depth_mm[rng.random(depth_mm.shape) < 0.1] = 0         # holes
-    raw = freenect.raw_from_mm(depth_mm)
-    freenect.write_fakenect_frame(folder, 1000.0, rgb=rgb, depth_raw=raw, accel_counts=ACCEL)
-    first = (folder / "INDEX.txt").read_text().split()
-    by_kind = {name[0]: folder / name for name in first}
-    lines = list(first)
-    for k in range(1, int(seconds * 30)):
-        t = 1000.0 + k / 30
-        for kind in ("d", "r") + (("a",) if k % 10 == 0 else ()):
-            name = f"{kind}-{t:.6f}-{k}{by_kind[kind].suffix}"
-            os.link(by_kind[kind], folder / name)
-            lines.append(name)
-    (folder / "INDEX.txt").write_text("\n".join(lines) + "\n")
-    return raw
+    rgb = fakenect_dump.colour_image(shared_data)
+    if rgb is None:
+        pytest.skip(f"{fakenect_dump.PHOTO} not in ../shared/data/images/coco")
+    return rgb
 
 
 READER = """
@@ -76,6 +41,16 @@ devices = freenect.devices()
 cam = freenect.Camera(0)
 monitor = usb.GravityMonitor(cam.motor, period=0.02)
 frames = [cam.read(5.0) for _ in range(5)]
+ring = frames[-freenect.RING:]                     # the frames a reader may still hold: distinct buffers
+shared = sum(np.shares_memory(a.rgb, b.rgb) or np.shares_memory(a.depth, b.depth)
+             for i, a in enumerate(ring) for b in ring[i + 1:])
+import tracemalloc
+tracemalloc.start()
+base = tracemalloc.get_traced_memory()[0]
+for _ in range(10):
+    cam.read(5.0)
+allocated = tracemalloc.get_traced_memory()[1] - base
+tracemalloc.stop()
 deadline = time.monotonic() + 5
 while monitor.gravity is None and time.monotonic() < deadline:
     time.sleep(0.02)
@@ -83,7 +58,8 @@ f = frames[-1]
 print(json.dumps({"devices": len(devices), "registered": cam.registered, "rgb_sum": int(f.rgb.astype(np.int64).sum()),
                   "rgb_shape": list(f.rgb.shape), "depth_valid": float((f.depth > 0).mean()),
                   "depth_median": float(np.median(f.depth[f.depth > 0])), "state": list(cam.motor.read_state().raw),
-                  "gravity": None if monitor.gravity is None else monitor.gravity.tolist()}))
+                  "gravity": None if monitor.gravity is None else monitor.gravity.tolist(),
+                  "shared": int(shared), "allocated": allocated}))
 monitor.stop()
 cam.close()
 """
@@ -104,18 +80,20 @@ def test_binding_reads_colour_registered_depth_and_gravity_from_libfreenect(tmp_
     assert got["depth_median"] == pytest.approx(DEPTH_M * 1000 - 11, abs=15)
     assert 0.5 < got["depth_valid"] < 0.95
     assert got["state"] == list(ACCEL)
+    assert got["shared"] == 0                                          # the ring: no frame overwritten early
+    assert got["allocated"] < 100_000, got["allocated"]                # 10 reads, no image-sized allocation
     expected = -np.array(ACCEL) / freenect.COUNTS_PER_G * 9.80665     # gravity = -reading (usb docstring)
     np.testing.assert_allclose(got["gravity"], expected, atol=1e-6)
 
 
 def test_software_registration_of_a_plane():
-    raw = freenect.raw_from_mm(np.full((480, 640), 2000, np.uint16))
+    raw = raw_from_mm(np.full((480, 640), 2000, np.uint16))
     out = np.zeros((480, 640), np.uint16)
     freenect.register_raw(raw, out)
     valid = out > 0
     assert valid.mean() > 0.7
     assert abs(np.median(out[valid]) - 2000 + 11) <= 6
-    assert (freenect.raw_from_mm(np.array([0])) == freenect.RAW_NO_VALUE).all()
+    assert (raw_from_mm(np.array([0])) == freenect.RAW_NO_VALUE).all()
 
 
 def test_freenect_dump_tracked_through_the_daemon_to_a_subscriber(tmp_path, shared_data):
