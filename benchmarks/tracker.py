@@ -9,7 +9,8 @@
 
     python benchmarks/tracker.py [--frames 60] [--seconds 15]
 
-Needs ../shared/data/images/coco (the photograph) and Debian's libfreenect0.5 (fakenect).
+Needs ../shared/data/images/coco (the photograph) and Debian's libfreenect0.5 (fakenect); the bare network's
+reference needs the bench extra (`pip install -e '.[bench]'`: ai-edge-litert).
 """
 from __future__ import annotations
 
@@ -135,7 +136,7 @@ def main() -> None:
             print("  the landmark network alone (ai-edge-litert, 1 thread, alternating with the tracker): " +
                   (f"median {np.median(alternate) * 1e3:.1f} ms -> tracking mode is "
                    f"{tracking / np.median(alternate):.2f} x that" if bare else
-                   "ai-edge-litert not installed (pip install ai-edge-litert to measure it)"))
+                   "ai-edge-litert not installed (pip install -e '.[bench]' to measure it)"))
         else:
             print(f"  tracking / static: {tracking / np.median(total):.2f}")
     os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))

@@ -5,7 +5,7 @@ wheel: nothing is downloaded), its 33 landmarks lifted to metres and mapped onto
 
 Why MediaPipe's own Pose API rather than its .tflite files run by ai-edge-litert: the models are the same
 and only reachable by installing the mediapipe wheel, with all its dependencies, so running them
-ourselves would add ai-edge-litert (59 MB) to the same footprint, and leave us the person detector's anchor
+ourselves would add ai-edge-litert (56 MB installed) to the same footprint, and leave us the person detector's anchor
 decoding, the rotated region of interest and the landmark-to-region tracking, which MediaPipe's graph
 already does. Its whole graph costs 1.1-1.2 x one pass of the bare landmark network through ai-edge-litert,
 timed alternately on the same core (benchmarks/tracker.py): little to win back.
