@@ -7,7 +7,7 @@ Why MediaPipe's own Pose API rather than its .tflite files run by ai-edge-litert
 and only reachable by installing the mediapipe wheel, with all its dependencies, so running them
 ourselves would add ai-edge-litert (56 MB installed) to the same footprint, and leave us the person detector's anchor
 decoding, the rotated region of interest and the landmark-to-region tracking, which MediaPipe's graph
-already does. Its whole graph costs 1.1-1.2 x one pass of the bare landmark network through ai-edge-litert,
+already does. Its whole graph costs 1.13-1.25 x one pass of the bare landmark network through ai-edge-litert,
 timed alternately on the same core (benchmarks/tracker.py): little to win back.
 
 Tracking state per joint from the landmarks' visibility (the weakest landmark a joint is made of):
