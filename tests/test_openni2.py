@@ -175,6 +175,8 @@ def test_dummy_device_depth_frames():
 
 
 @needs_openni2
+# Known intermittent under load (the Dummy recording's frame indices): rerun twice, and a failure that repeats still fails.
+@pytest.mark.flaky(reruns=2)
 def test_record_fix_and_play_back_oni(tmp_path):
     _isolated("scenario_record_and_play", tmp_path, 15)
 

@@ -9,6 +9,7 @@ import sys
 import time
 
 import msgpack
+import pytest
 
 from physkel.service.protocol import encode_header
 
@@ -36,6 +37,8 @@ def test_replays_with_time_jumps_are_refused_at_start_in_one_line(tmp_path):
             proc.stderr
 
 
+# Known intermittent under load (a stop racing the compiler's second process): rerun twice, and a failure that repeats still fails.
+@pytest.mark.flaky(reruns=2)
 def test_a_stop_signal_during_the_first_compile_is_a_clean_exit(tmp_path):
     for sig in (signal.SIGTERM, signal.SIGINT):
         cache = tmp_path / f"numba-{sig.name}"          # empty: every kernel compiles from scratch

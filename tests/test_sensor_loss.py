@@ -74,13 +74,19 @@ def test_the_daemon_survives_a_sensor_that_dies_and_returns(monkeypatch):
 
 
 class DeadSensor(FlakySensor):
-    """The same sensor, but once unplugged it never comes back."""
+    """The same sensor, but once unplugged it never comes back. Its first frame waits until the test has
+    subscribed (`plugged_in`), so a loaded machine cannot let all of its frames pass unseen."""
+    plugged_in = threading.Event()
 
     def __init__(self):
         if FlakySensor.opened >= 1:
             FlakySensor.opened += 1
             raise OSError("device not found")
         super().__init__()
+
+    def frames(self):
+        DeadSensor.plugged_in.wait(30)
+        yield from super().frames()
 
 
 def test_no_latest_frame_while_the_sensor_is_lost(monkeypatch):
@@ -98,6 +104,10 @@ def test_no_latest_frame_while_the_sensor_is_lost(monkeypatch):
         frames, status = Collector(), Collector()
         s.declare_subscriber("physkel/dead/frames", frames)
         s.declare_subscriber("physkel/dead/status", status)
+        deadline = time.monotonic() + 30                     # subscribed and connected: plug the sensor in
+        while time.monotonic() < deadline and not status.messages:
+            time.sleep(0.05)
+        DeadSensor.plugged_in.set()
         assert frames.wait(3, timeout=20)
         before = [r.ok for r in s.get("physkel/dead/latest", timeout=5.0) if r.ok is not None]
         assert len(before) == 1                              # streaming: the latest frame is there
