@@ -116,9 +116,13 @@ def bridge(kind, port, sensor, udp, *extra):
 def once(frames: int, bundles_per_frame: list[int]) -> None:
     """One bundle per corrected frame: never two, and none missing but for the few frames the daemon's
     publisher may drop on a loaded machine (it uses Zenoh's DROP congestion control: late frames are not
-    worth sending), so that the test subscriber got a frame the bridge did not."""
-    assert frames >= 70 and max(bundles_per_frame) == 1, bundles_per_frame
-    assert sum(bundles_per_frame) >= 0.9 * frames, bundles_per_frame
+    worth sending), so that the test subscriber got a frame the bridge did not. Counted from the bridge's
+    first bundle: frames published before its Zenoh session reached the daemon (it retries with a backoff
+    while a first-run daemon compiles) were never its to send."""
+    start = next((i for i, n in enumerate(bundles_per_frame) if n), len(bundles_per_frame))
+    sent = bundles_per_frame[start:]
+    assert frames >= 70 and len(sent) >= 50 and max(sent) == 1, bundles_per_frame
+    assert sum(sent) >= 0.9 * len(sent), bundles_per_frame
 
 
 def rotation(q):
