@@ -112,7 +112,9 @@ FIELDS = (
     # what is published
     Field("q_out", ("nq",), F8, STATE, "published configuration"),
     Field("joints_out", ("J", 3), F8, STATE, "published joint positions"),
-    Field("prev_joints", ("J", 3), F8, STATE, "the previous frame's published joints"),
+    Field("prev_joints", ("J", 3), F8, STATE, "the previous frame's model joints (forward kinematics of q_out)"),
+    Field("residual", ("J", 3), F8, STATE, "last trusted measurement minus the model's joint, in its body's frame"),
+    Field("res_have", ("J",), B1, STATE, "a residual was measured"),
     Field("state_out", ("J",), U1, STATE, "published joint states (dynamics.frames VALID ... HELD)"),
     Field("torque_out", ("J",), F8, STATE, "published torque norms (extremities: constraint residuals, m)"),
     Field("threshold_out", ("J",), F8, STATE, "torque threshold each joint was judged against (0: not judged)"),

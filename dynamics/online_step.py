@@ -557,7 +557,8 @@ def blend(s, t):
 
 @njit(cache=True)
 def publish(s, trk):
-    """Published joints (forward kinematics of s.q_out), states (REPAIRED where simulated, blended or
+    """Published joints (the trusted measurement, elsewhere forward kinematics of s.q_out plus the last
+    trusted residual: _residual), states (REPAIRED where simulated, blended or
     un-swapped), torque norms and causes (why each joint's current repair began: CAUSE_* bits); then the
     joints outside the model, constrained to the published hands (dynamics.extremities)."""
     modelled, mode, swp, ok, rep, cause = s.modelled, s.mode, s.swp, s.ok, s.rep, s.cause
@@ -566,6 +567,10 @@ def publish(s, trk):
         s.norms
     root = s.pelvis[0]
     _forward_kinematics(s)
+    prev_joints = s.prev_joints
+    for k in range(modelled.shape[0]):
+        for j in range(3):
+            prev_joints[k, j] = joints_out[k, j]
     for k in range(modelled.shape[0]):
         trusted[k] = False
         if not cause[k]:
@@ -596,17 +601,39 @@ def publish(s, trk):
             trusted[k] = ok[k]
         if mode[k] == FOLLOW or k == root:
             torque_out[k] = norm_n[k]
+        _residual(s, k)
     extremity_step(s.ext_joint, s.ext_anchor, s.ext_hand, s.ext_length, s.P, ok, trk, trusted, joints_out, s.ext_ref,
                    s.ext_have, s.ext_spread, s.ext_stable, s.ext_last, state_out, torque_out, cause_out)
-    prev_joints, joints32, torque32, threshold_out, threshold32 = s.prev_joints, s.joints32, s.torque32, \
-        s.threshold_out, s.threshold32
+    joints32, torque32, threshold_out, threshold32 = s.joints32, s.torque32, s.threshold_out, s.threshold32
     for k in range(modelled.shape[0]):
         for j in range(3):
-            prev_joints[k, j] = joints_out[k, j]
             joints32[k, j] = joints_out[k, j]
         torque32[k] = torque_out[k]
         threshold32[k] = threshold_out[k]
     s.counters[1] += 1
+
+
+@njit(cache=True)
+def _residual(s, k):
+    """Joint k as published: the measurement itself where it is trusted (its residual from the model's
+    joint kept, in the frame of the body carrying it); elsewhere the model's joint plus the last trusted
+    residual. The model's bone lengths are fixed at calibration, the sensor's are not (a Kinect v2 settles
+    its skeleton over its first half second, and its forearms and hands vary by centimetres within a
+    take): publishing forward kinematics alone would move every valid joint by that difference, and a
+    repair would jump by it on entry and exit."""
+    b = s.joint_body[k]
+    if b < 0:
+        return
+    oR, P, out, res = s.oR, s.P, s.joints_out, s.residual
+    if s.trusted[k]:
+        d0, d1, d2 = P[k, 0] - out[k, 0], P[k, 1] - out[k, 1], P[k, 2] - out[k, 2]
+        for j in range(3):
+            res[k, j] = oR[b, 0, j] * d0 + oR[b, 1, j] * d1 + oR[b, 2, j] * d2
+            out[k, j] = P[k, j]
+        s.res_have[k] = True
+    elif s.res_have[k]:
+        for j in range(3):
+            out[k, j] += oR[b, j, 0] * res[k, 0] + oR[b, j, 1] * res[k, 1] + oR[b, j, 2] * res[k, 2]
 
 
 @njit(cache=True)
