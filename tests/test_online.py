@@ -110,3 +110,24 @@ def test_fuzz_never_nan_never_raises_bounded(rec):
             assert np.isfinite(b.joints).all() and np.isfinite(b.torque).all()
             assert np.abs(b.joints).max() < 100.0
             assert set(np.unique(b.state)) <= {0, 1, 2, 3}
+
+
+def test_valid_joints_are_the_measurement_and_repairs_carry_its_offset(shared_data):
+    """The model's bone lengths are fixed at calibration, the sensor's are not: a joint published VALID is
+    the measurement itself (float32), not forward kinematics at the calibrated lengths; a repaired one keeps
+    the last trusted offset from the model, so entering a repair does not jump by the length mismatch."""
+    rec = read_recording(shared_data / "kinect_v2/ntu/S017C003P020R002A058.skeleton")
+    lay = Pipeline(OnlineSettings(), rec.layout).layout
+    out = Pipeline(OnlineSettings(), rec.layout).run(rec)
+    J, S, _ = arrays(out)
+    P = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float32)
+    modelled = np.array(lay.modelled)
+    valid = (S < REPAIRED) & modelled[None, :]
+    valid[:OnlineSettings().calibration] = False
+    assert valid.sum() > 0.8 * valid[OnlineSettings().calibration:].size * modelled.mean()
+    np.testing.assert_array_equal(J[valid], P[valid])
+    # entering a repair moves the joint by no more than the measurement itself moved
+    entered = (S[1:] == REPAIRED) & valid[:-1]
+    step_out = np.linalg.norm(J[1:] - J[:-1], axis=2)[entered]
+    step_in = np.linalg.norm(P[1:] - P[:-1], axis=2)[entered]
+    assert entered.sum() > 0 and np.median(step_out) <= np.median(step_in) + 0.01
