@@ -65,11 +65,9 @@ cam.close()
 """
 
 
-# Known intermittent under load (fakenect's accelerometer state sometimes not read within 5 s): rerun twice, and a failure that repeats still fails.
-@pytest.mark.flaky(reruns=2)
 def test_binding_reads_colour_registered_depth_and_gravity_from_libfreenect(tmp_path, shared_data):
     rgb = colour_image(shared_data)
-    make_dump(tmp_path / "dump", rgb, seconds=3)
+    make_dump(tmp_path / "dump", rgb, seconds=20)   # outlasts a first run's compile: fakenect never restarts
     out = subprocess.run([sys.executable, "-c", READER], cwd=REPO, capture_output=True, text=True, timeout=120,
                          env={**os.environ, **fakenect_env(tmp_path / "dump")})
     assert out.returncode == 0, out.stderr[-2000:]
