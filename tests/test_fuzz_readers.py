@@ -150,6 +150,14 @@ def test_fuzz_bvh():
     _fuzz("bvh")
 
 
+def test_a_file_cut_after_its_first_line_is_refused_or_read():
+    """A header with no frame after it (found by the fuzz for PRECOG: it read as a recording of 0 frames)."""
+    with tempfile.TemporaryDirectory() as d:
+        for fmt, seeds in SEEDS.items():
+            for cut in (seeds[0].split(b"\n")[0], seeds[0].split(b"\n")[0] + b"\n\n"):
+                check_outcome(READERS[fmt], Path(d) / NAMES[fmt], cut)
+
+
 def test_seeds_are_valid_recordings():
     """Every reader is fuzzed, and the mutations start from files it accepts."""
     assert set(SEEDS) == set(READERS) == set(NAMES)

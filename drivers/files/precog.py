@@ -33,6 +33,8 @@ def read_precog(path: str | Path) -> Recording:
         found = f"unknown joint {unknown[0]!r}" if unknown else f"{len(names)} names {names[:3]}..."
         raise RecordingError(f"{source}: line 1: expected the {N_JOINTS} Kinect v1 joint names, "
                              f"found {found}")
+    if len(lines) < 2:
+        raise RecordingError(f"{source}: line 2: expected a frame after the joint names, found the end of file")
     fields = [line.split(b";") for line in lines[1:]]
     for k, row in enumerate(fields):
         if len(row) != N_JOINTS + 1:
