@@ -28,11 +28,11 @@ def serve(port, sensor, delay=4.0, loop=False, extra=()):
 
 
 class Lines:
-    """stdout of a subprocess, line by line with arrival times, read by a thread."""
+    """stdout (or another stream) of a subprocess, line by line with arrival times, read by a thread."""
 
-    def __init__(self, proc):
+    def __init__(self, proc, stream=None):
         self.lines: list[tuple[float, str]] = []
-        self.thread = threading.Thread(target=self._read, args=(proc.stdout,), daemon=True)
+        self.thread = threading.Thread(target=self._read, args=(stream or proc.stdout,), daemon=True)
         self.thread.start()
 
     def _read(self, stream):
@@ -56,12 +56,15 @@ def test_record_keeps_every_sensor_whatever_comes_first(tmp_path):
     hostile = session(listen=[endpoint(hostile_port)])
     out = tmp_path / "session.physkel"
     try:
-        with serve(ports[0], "t11") as a, serve(ports[1], "t12") as b, \
+        # the replays start after their delay: time for the recorder to start on a loaded machine
+        with serve(ports[0], "t11", delay=8.0) as a, serve(ports[1], "t12", delay=8.0) as b, \
                 physkel("record", "-o", out, *[x for p in ports + [hostile_port] for x in ("--connect", endpoint(p))]) \
                 as rec:
+            logs = Lines(rec, rec.stderr)
             watcher = session(connect=[endpoint(p) for p in ports])
             assert wait_alive(watcher, "t11") and wait_alive(watcher, "t12")
-            time.sleep(1.0)                      # the recorder has joined; the replays start after their delay
+            # the hostile peer speaks once the recorder is subscribed (and so connected to the daemons too)
+            assert logs.first('"event": "recording"', timeout=30) is not None, logs.lines
             hostile.put("physkel/t11/frames", msgpack.packb(5))
             hostile.put("physkel/evil/frames", forged("evil"))
             hostile.put("physkel/t11/frames", forged("t12"))
@@ -77,7 +80,8 @@ def test_record_keeps_every_sensor_whatever_comes_first(tmp_path):
             sub.undeclare()
             watcher.close()
             code, _ = terminate(rec)
-            _, err = rec.communicate(timeout=10)
+            logs.thread.join(timeout=10)
+            err = "\n".join(line for _, line in logs.lines)
             assert code == 0 and "Traceback" not in err, err
             terminate(a), terminate(b)
     finally:
