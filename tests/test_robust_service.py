@@ -10,6 +10,7 @@ import threading
 import time
 
 import msgpack
+import zenoh
 
 from physkel.service.recording import read_physkel_recording
 
@@ -17,6 +18,11 @@ from hostile import FORGED_SEQ, forged_frame as forged
 from service_helpers import FIXTURE, REPO, endpoint, free_port, physkel, session, terminate, wait_alive
 
 N_FRAMES = 40
+
+
+def put(session, key, payload):
+    """A hostile message that is never dropped on the way (congestion control BLOCK): the tests count them."""
+    session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 def serve(port, sensor, delay=4.0, loop=False, extra=()):
@@ -65,10 +71,10 @@ def test_record_keeps_every_sensor_whatever_comes_first(tmp_path):
             assert wait_alive(watcher, "t11") and wait_alive(watcher, "t12")
             # the hostile peer speaks once the recorder is subscribed (and so connected to the daemons too)
             assert logs.first('"event": "recording"', timeout=30) is not None, logs.lines
-            hostile.put("physkel/t11/frames", msgpack.packb(5))
-            hostile.put("physkel/evil/frames", forged("evil"))
-            hostile.put("physkel/t11/frames", forged("t12"))
-            hostile.put("physkel/t11/frames", forged("t11", "kinect_v1"))
+            put(hostile, "physkel/t11/frames", msgpack.packb(5))
+            put(hostile, "physkel/evil/frames", forged("evil"))
+            put(hostile, "physkel/t11/frames", forged("t12"))
+            put(hostile, "physkel/t11/frames", forged("t11", "kinect_v1"))
             statuses = {}
             sub = watcher.declare_subscriber("physkel/*/status", lambda s: statuses.__setitem__(
                 str(s.key_expr), msgpack.unpackb(bytes(s.payload))))
@@ -118,12 +124,12 @@ def test_watch_survives_bad_status_and_frames_forgets_forged_sensors_and_shows_a
                           [1, 2, 3], 5, {"v": 1, "sensor": "t13", "state": "running", "fps": float("nan")}]
             for _ in range(20):
                 for m in bad_status:
-                    hostile.put("physkel/t13/status", msgpack.packb(m))
-                hostile.put("physkel/t13/status", b"\xc1garbage")
-                hostile.put("physkel/t13/frames", b"\x91" * 100_000 + b"\x01")
-                hostile.put("physkel/t13/frames", forged("t13")[:-7])
+                    put(hostile, "physkel/t13/status", msgpack.packb(m))
+                put(hostile, "physkel/t13/status", b"\xc1garbage")
+                put(hostile, "physkel/t13/frames", b"\x91" * 100_000 + b"\x01")
+                put(hostile, "physkel/t13/frames", forged("t13")[:-7])
             for k in range(30):
-                hostile.put(f"physkel/forged{k}/frames", forged(f"forged{k}"))
+                put(hostile, f"physkel/forged{k}/frames", forged(f"forged{k}"))
             seen_forged = out.first("forged29:", timeout=10)
             assert seen_forged
             time.sleep(6.5)                     # FORGET = 5 s after their last message
@@ -147,4 +153,4 @@ def test_watch_survives_bad_status_and_frames_forgets_forged_sensors_and_shows_a
     bad = [json.loads(line) for line in err.splitlines() if '"bad_message"' in line]
     assert bad and len(bad) <= 10           # rate-limited: one line per sensor and kind every 5 s
     summary = json.loads(err.splitlines()[-1])
-    assert summary["event"] == "watched" and summary["ignored"] >= 20 * 8 - 10, summary   # (a few may be lost)
+    assert summary["event"] == "watched" and summary["ignored"] >= 20 * 8, summary
