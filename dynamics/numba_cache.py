@@ -7,8 +7,9 @@ from pathlib import Path
 import numba
 
 # njit options of a kernel only ever called from other compiled code: numba then builds no Python-callable
-# and no C-callable wrapper for it (a tenth of such a kernel's first compile; calling it from Python is a
-# TypeError)
+# and no C-callable wrapper for it (a tenth of such a kernel's first compile). Never call one from Python:
+# a version loaded from the cache has no wrapper to check the arguments, and the call crashes the process
+# (seen: a segmentation fault calling ik.ik_frame)
 CALLEE_ONLY = dict(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 
 
