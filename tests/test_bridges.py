@@ -249,6 +249,9 @@ def test_vrchat_and_vmt_trackers(receiver):
         with physkel(*serve(port, sensor, SAMPLE)) as daemon, \
                 physkel(*bridge("vrchat", port, sensor, receiver.port, "--floor", "1.25", "--scale", "1.1")) as br, \
                 physkel(*bridge("vmt", port, sensor, vmt.port, "--floor", "0.8")) as bt:
+            # collect from the bridges' first bundles on: frames collected while they were still joining
+            # (slow on a loaded machine) could reach past one lap, whose joints the next lap repeats
+            assert receiver.wait(1, timeout=60) and vmt.wait(1, timeout=60)
             with collecting_frames(port, sensor) as frames:
                 first = len(receiver.datagrams)         # bundles from here on have their frame collected too
                 assert receiver.wait(first + 70, timeout=40) and vmt.wait(70, timeout=10)
