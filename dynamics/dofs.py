@@ -13,25 +13,25 @@ ROOT_NQ = 7   # free-flyer configuration: position (3) and unit quaternion (4)
 ROOT_NV = 6   # free-flyer velocity: linear (3) and angular (3)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def idx_q(i):
     """Index in q of revolute body i's angle (i >= 1)."""
     return ROOT_NQ - 1 + i
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def idx_v(i):
     """Index in v, a and tau of revolute body i's rate, acceleration and torque (i >= 1)."""
     return ROOT_NV - 1 + i
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def root_component(k):
     """The spatial component ([angular; linear]) that is the root's Pinocchio DOF k ([linear; angular])."""
     return (k + 3) % 6
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def swap_root(x, out):
     """out[0:6] = [x[3:6]; x[0:3]]: a root 6-vector between Pinocchio's order and Featherstone's (the swap
     is its own inverse). x and out must not overlap."""

@@ -12,13 +12,13 @@ import numpy as np
 from numba import njit, types
 
 from .dofs import idx_q, idx_v, root_component, swap_root
-from .numba_cache import configure
+from .numba_cache import CALLEE_ONLY, configure
 from .rotations import axis_angle_to_rot, quat_to_rot
 
 configure()
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _root_placement(q, E, r):
     """Xup of the root from its free-flyer coordinates: E = R^T (world -> root), r = position."""
     x, y, z, w = q[3], q[4], q[5], q[6]
@@ -30,7 +30,7 @@ def _root_placement(q, E, r):
     r[0], r[1], r[2] = q[0], q[1], q[2]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _joint_placement(axis, E_tree, r_tree, theta, E, r):
     """Xup = XJ(theta) * Xtree for a revolute joint: E = rot(axis, theta)^T E_tree, r = r_tree."""
     a00, a10, a20, a01, a11, a21, a02, a12, a22 = axis_angle_to_rot(axis, np.cos(theta), np.sin(theta))
@@ -42,7 +42,7 @@ def _joint_placement(axis, E_tree, r_tree, theta, E, r):
     r[0], r[1], r[2] = r_tree[0], r_tree[1], r_tree[2]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _X_motion(E, r, m, out):
     """out = X m for a motion vector: w' = E w, v' = E (v - r x w)."""
     w0, w1, w2 = m[0], m[1], m[2]
@@ -54,7 +54,7 @@ def _X_motion(E, r, m, out):
         out[3 + k] = E[k, 0] * v0 + E[k, 1] * v1 + E[k, 2] * v2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _XT_force_add(E, r, f, out):
     """out += X^T f for a force vector: f' = E^T f, n' = E^T n + r x f'."""
     n0 = E[0, 0] * f[0] + E[1, 0] * f[1] + E[2, 0] * f[2]
@@ -71,7 +71,7 @@ def _XT_force_add(E, r, f, out):
     out[5] += g2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _XT_inertia_X_add(E, r, Ia, T, out):
     """out += X^T Ia X for X = [E 0; -E rx E] and a symmetric Ia = [A B; B^T C] (articulated or composite
     inertia to the parent frame; T 6x6 scratch). Rotate the blocks, A' = E^T A E, B' = E^T B E,
@@ -141,14 +141,14 @@ def _XT_inertia_X_add(E, r, Ia, T, out):
                 out[3 + j, 3 + i] += x
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _I_times(I, m, out):
     for k in range(6):
         out[k] = (I[k, 0] * m[0] + I[k, 1] * m[1] + I[k, 2] * m[2]
                   + I[k, 3] * m[3] + I[k, 4] * m[4] + I[k, 5] * m[5])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _crf_add(v, h, out):
     """out += v x* h (spatial force cross product)."""
     w0, w1, w2, l0, l1, l2 = v[0], v[1], v[2], v[3], v[4], v[5]
@@ -161,7 +161,7 @@ def _crf_add(v, h, out):
     out[5] += w0 * f1 - w1 * f0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _joint_velocity(E, r, s, qd, v_parent, v, c):
     """Revolute joint, forward pass: v = X v_parent + vJ, c = v x vJ, with vJ = S qd (S = [s; 0])."""
     _X_motion(E, r, v_parent, v)
@@ -178,7 +178,7 @@ def _joint_velocity(E, r, s, qd, v_parent, v, c):
     v[2] += s2 * qd
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _bias_acceleration(E, r, a_parent, c, a):
     """a = X a_parent + c: a body's acceleration before its own joint's (FDab.m's a')."""
     _X_motion(E, r, a_parent, a)
@@ -186,7 +186,7 @@ def _bias_acceleration(E, r, a_parent, c, a):
         a[k] += c[k]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _add_joint_acceleration(s, qdd, a):
     """a += S qdd for a revolute joint S = [s; 0]."""
     a[0] += s[0] * qdd
@@ -194,7 +194,7 @@ def _add_joint_acceleration(s, qdd, a):
     a[2] += s[2] * qdd
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _prescribed_acceleration(E, r, s, a_parent, c, qdd, a):
     """a = X a_parent + c + S qdd for a joint whose qdd is given: RNEA's forward pass, and the prescribed
     bodies of hybrid ABA. ABA's last pass is the same step with qdd solved in between (_joint_acceleration)."""
@@ -202,7 +202,7 @@ def _prescribed_acceleration(E, r, s, a_parent, c, qdd, a):
     _add_joint_acceleration(s, qdd, a)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _joint_acceleration(E, r, s, a_parent, c, U, u, d, a):
     """ABA's last pass for a revolute joint: a' = X a_parent + c, qdd = (u - U.a') / d, a = a' + S qdd."""
     _bias_acceleration(E, r, a_parent, c, a)
@@ -211,7 +211,7 @@ def _joint_acceleration(E, r, s, a_parent, c, U, u, d, a):
     return qdd
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _root_motion(q, v, a, g, E, r, v0, a0):
     """The free-flyer root: its placement, v0 = vJ and a0 = X0 (-a_grav) + a_root (gravity as a fictitious
     base acceleration, as ID.m does), both swapped into [angular; linear]."""
@@ -222,7 +222,7 @@ def _root_motion(q, v, a, g, E, r, v0, a0):
         a0[3 + k] -= E[k, 0] * g[0] + E[k, 1] * g[1] + E[k, 2] * g[2]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _articulated_init(I, v, h, IA, pA):
     """ABA's first pass for one body: IA = I, pA = v x* I v (h scratch; both zero for a massless link)."""
     for j in range(6):
@@ -234,7 +234,7 @@ def _articulated_init(I, v, h, IA, pA):
         _crf_add(v, h, pA)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _joint_projection(s, tau, IA, pA, U):
     """U = IA S, and returns (d = S^T U, u = tau - S^T pA) for a revolute joint S = [s; 0]."""
     s0, s1, s2 = s[0], s[1], s[2]
@@ -243,7 +243,7 @@ def _joint_projection(s, tau, IA, pA, U):
     return s0 * U[0] + s1 * U[1] + s2 * U[2], tau - (s0 * pA[0] + s1 * pA[1] + s2 * pA[2])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, h, IA_parent, pA_parent):
     """Ia = IA - U U^T / d, pa = pA + Ia c + U u / d (both in place), then added to the parent's:
     IA_p += X^T Ia X, pA_p += X^T pa (FDab.m's backward pass)."""
@@ -321,7 +321,7 @@ def aba(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d
     return qdd
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _solve6(A, b, L, x):
     """x = A^-1 b for a symmetric positive-definite 6x6 A, by Cholesky A = L L^T into the scratch L."""
     for j in range(6):
@@ -378,7 +378,7 @@ def forward_kinematics(parent, axis, E_tree, r_tree, joint_body, joint_offset, q
     return joints
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _joint_positions(joint_body, joint_offset, oR, op, joints):
     """The world position of every modelled layout joint from the body placements (NaN for the others)."""
     for k in range(joint_body.shape[0]):
@@ -501,7 +501,7 @@ def momentum(parent, axis, E_tree, r_tree, I, body_mass, body_com, q, v, E, r, o
     return energy
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _first_nonfinite(x):
     for i in range(x.shape[0]):
         if not np.isfinite(x[i]):
@@ -531,7 +531,7 @@ def first_invalid(q, x1, x2, g, quat_tol):
     return -1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True, **CALLEE_ONLY)
 def _first_misshapen(nb, q, x1, x2, g):
     """-1 if q is (nq,), x1 and x2 (nv,) and g (3,) for nb bodies, else 5 * 10**6 + the first bad one's
     argument number (first_invalid's numbering)."""

@@ -16,6 +16,8 @@ import numpy as np
 from numba import njit
 from numba.core import types
 from numba.experimental import structref
+from numba.experimental.jitclass.base import imp_dtor
+from numba.extending import intrinsic
 
 from .numba_cache import configure
 
@@ -246,15 +248,45 @@ class BodyKernel(structref.StructRefProxy):
     def __new__(cls, *arrays):
         # numba's own constructor is compiled afresh in every process (about 2 s); this one is cached.
         # The arrays go as one tuple: a function of *arrays can be compiled ahead (dynamics.warm) only for
-        # its folded argument, which a call of 113 separate arguments would not find.
+        # its folded argument, which a call of 174 separate arguments would not find.
         return _new_body_kernel(arrays)
 
 
-structref.define_proxy(BodyKernel, BodyKernelType, list(NAMES))
+structref.define_boxing(BodyKernelType, BodyKernel)
+
+
+@intrinsic
+def _struct_from_tuple(typingctx, arrays):
+    """A BodyKernel holding the tuple's arrays as its fields, in NAMES order, built in one step of LLVM
+    code: numba's generated constructor (structref.define_constructor) types and lowers one attribute
+    store per field, 6 s of compiling for the 174 fields, where this is a tenth of a second."""
+    if not isinstance(arrays, types.BaseTuple) or len(arrays) != len(NAMES):
+        return None
+    inst = BodyKernelType(list(zip(NAMES, arrays.types)))
+
+    def codegen(context, builder, sig, args):
+        # as structref.new allocates (a meminfo whose destructor releases every field), then each field
+        # set from the tuple with its own reference
+        data_type = inst.get_data_type()
+        alloc_type = context.data_model_manager[data_type].get_value_type()
+        meminfo = context.nrt.meminfo_alloc_dtor(
+            builder, context.get_constant(types.uintp, context.get_abi_sizeof(alloc_type)),
+            imp_dtor(context, builder.module, inst))
+        data_pointer = builder.bitcast(context.nrt.meminfo_data(builder, meminfo), alloc_type.as_pointer())
+        data = context.make_helper(builder, data_type, ref=data_pointer)
+        for i, (name, typ) in enumerate(zip(NAMES, arrays.types)):
+            value = builder.extract_value(args[0], i)
+            context.nrt.incref(builder, typ, value)
+            setattr(data, name, value)
+        struct = context.make_helper(builder, inst)
+        struct.meminfo = meminfo
+        return struct._getvalue()
+    return inst(arrays), codegen
+
 
 @njit(cache=True)
 def _new_body_kernel(arrays):
-    return BodyKernel(*arrays)
+    return _struct_from_tuple(arrays)
 
 
 def kernel_type() -> BodyKernelType:

@@ -11,7 +11,7 @@ from .numba_cache import configure
 configure()
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def quat_to_rot(x, y, z, w):
     """R (R00, R01, ..., R22) of the unit quaternion x i + y j + z k + w (Pinocchio's xyzw order)."""
     return (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
@@ -19,14 +19,14 @@ def quat_to_rot(x, y, z, w):
             2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def quat_to_matrix(qv, R):
     """R (3, 3) = the rotation of the unit quaternion qv = (x, y, z, w)."""
     R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2] = \
         quat_to_rot(qv[0], qv[1], qv[2], qv[3])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def axis_angle_to_rot(k, c, s):
     """R (R00, ..., R22) of the rotation about the unit axis k by the angle with cosine c and sine s."""
     u = 1.0 - c
@@ -36,7 +36,7 @@ def axis_angle_to_rot(k, c, s):
             u * x * z - s * y, u * y * z + s * x, c + u * z * z)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def rot_to_quat(R00, R01, R02, R10, R11, R12, R20, R21, R22, p0, p1, p2, p3):
     """The unit quaternion (x, y, z, w) of R (row by row), of the sign nearest p (continuity: q and -q are
     the same rotation)."""
