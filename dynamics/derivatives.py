@@ -26,7 +26,7 @@ configure()
 MIN_STEP = 1e-4   # seconds
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _rot_log(qa, qb, out):
     """Rotation vector of R_a^T R_b for xyzw unit quaternions qa, qb."""
     ax, ay, az, aw = -qa[0], -qa[1], -qa[2], qa[3]   # conjugate of qa
@@ -64,7 +64,7 @@ def _slopes(t, Q, S, H):
             S[i, k - ROOT_NQ + ROOT_NV] = (Q[i + 1, k] - Q[i, k]) / h
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _frame(qf, sm, sp, hm, hp, v, a):
     """v, a at one frame from the slopes before (sm, step hm) and after (sp, step hp)."""
     n = v.shape[0]

@@ -31,7 +31,7 @@ def root_component(k):
     return (k + 3) % 6
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def swap_root(x, out):
     """out[0:6] = [x[3:6]; x[0:3]]: a root 6-vector between Pinocchio's order and Featherstone's (the swap
     is its own inverse). x and out must not overlap."""

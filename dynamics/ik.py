@@ -57,25 +57,25 @@ def plan(model: Model) -> IKPlan:
                   pelvis=_read_only(np.array([lay.root] + [lay.index(n) for n in PELVIS[lay.name]], dtype=np.int64)))
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _rot_cs(a, c, s, R):
     """R = rotation about unit axis a by the angle whose cosine and sine are c, s."""
     R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2] = axis_angle_to_rot(a, c, s)
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _matmul3(A, B, out):
     for i in range(3):
         for j in range(3):
             out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _nearest(t, ref):
     return t + 2.0 * np.pi * np.round((ref - t) / (2.0 * np.pi))
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def solve_bone(d, a1, a2, d0, t1p, t2p, W):
     """Angles (t1, t2) with R(a1, t1) R(a2, t2) d0 = d (unit, parent frame), nearest (t1p, t2p); also
     their cosines and sines (c1, s1, c2, s2), which the caller needs and which cost no more trigonometry."""
@@ -120,7 +120,7 @@ def solve_bone(d, a1, a2, d0, t1p, t2p, W):
     return out1, out2, oc1, os1, oc2, os2
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _copy33(A, out):
     """out = A for 3x3 matrices, as a loop: a slice assignment compiles numba's shape-mismatch error path
     (string formatting, about a second on a first run)."""

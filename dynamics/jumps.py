@@ -92,7 +92,7 @@ def jump_plan(layout, lengths):
     return nbr, w, nlen
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _r2(v0, v1, v2, a0, a1, a2, t_ax, t_lat):
     """Squared size of v against the thresholds along the unit ray a and across it."""
     ax = v0 * a0 + v1 * a1 + v2 * a2

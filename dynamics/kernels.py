@@ -18,7 +18,7 @@ from .rotations import axis_angle_to_rot, quat_to_rot
 configure()
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, inline="always")
 def _root_placement(q, E, r):
     """Xup of the root from its free-flyer coordinates: E = R^T (world -> root), r = position."""
     x, y, z, w = q[3], q[4], q[5], q[6]
@@ -30,7 +30,7 @@ def _root_placement(q, E, r):
     r[0], r[1], r[2] = q[0], q[1], q[2]
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, inline="always")
 def _joint_placement(axis, E_tree, r_tree, theta, E, r):
     """Xup = XJ(theta) * Xtree for a revolute joint: E = rot(axis, theta)^T E_tree, r = r_tree."""
     a00, a10, a20, a01, a11, a21, a02, a12, a22 = axis_angle_to_rot(axis, np.cos(theta), np.sin(theta))
@@ -141,14 +141,14 @@ def _XT_inertia_X_add(E, r, Ia, T, out):
                 out[3 + j, 3 + i] += x
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, inline="always")
 def _I_times(I, m, out):
     for k in range(6):
         out[k] = (I[k, 0] * m[0] + I[k, 1] * m[1] + I[k, 2] * m[2]
                   + I[k, 3] * m[3] + I[k, 4] * m[4] + I[k, 5] * m[5])
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, inline="always")
 def _crf_add(v, h, out):
     """out += v x* h (spatial force cross product)."""
     w0, w1, w2, l0, l1, l2 = v[0], v[1], v[2], v[3], v[4], v[5]
@@ -161,7 +161,7 @@ def _crf_add(v, h, out):
     out[5] += w0 * f1 - w1 * f0
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, inline="always")
 def _joint_velocity(E, r, s, qd, v_parent, v, c):
     """Revolute joint, forward pass: v = X v_parent + vJ, c = v x vJ, with vJ = S qd (S = [s; 0])."""
     _X_motion(E, r, v_parent, v)
@@ -194,7 +194,7 @@ def _add_joint_acceleration(s, qdd, a):
     a[2] += s[2] * qdd
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, inline="always")
 def _prescribed_acceleration(E, r, s, a_parent, c, qdd, a):
     """a = X a_parent + c + S qdd for a joint whose qdd is given: RNEA's forward pass, and the prescribed
     bodies of hybrid ABA. ABA's last pass is the same step with qdd solved in between (_joint_acceleration)."""
@@ -202,7 +202,7 @@ def _prescribed_acceleration(E, r, s, a_parent, c, qdd, a):
     _add_joint_acceleration(s, qdd, a)
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, inline="always")
 def _joint_acceleration(E, r, s, a_parent, c, U, u, d, a):
     """ABA's last pass for a revolute joint: a' = X a_parent + c, qdd = (u - U.a') / d, a = a' + S qdd."""
     _bias_acceleration(E, r, a_parent, c, a)
@@ -211,7 +211,7 @@ def _joint_acceleration(E, r, s, a_parent, c, U, u, d, a):
     return qdd
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, inline="always")
 def _root_motion(q, v, a, g, E, r, v0, a0):
     """The free-flyer root: its placement, v0 = vJ and a0 = X0 (-a_grav) + a_root (gravity as a fictitious
     base acceleration, as ID.m does), both swapped into [angular; linear]."""
@@ -222,7 +222,7 @@ def _root_motion(q, v, a, g, E, r, v0, a0):
         a0[3 + k] -= E[k, 0] * g[0] + E[k, 1] * g[1] + E[k, 2] * g[2]
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, inline="always")
 def _articulated_init(I, v, h, IA, pA):
     """ABA's first pass for one body: IA = I, pA = v x* I v (h scratch; both zero for a massless link)."""
     for j in range(6):
@@ -234,7 +234,7 @@ def _articulated_init(I, v, h, IA, pA):
         _crf_add(v, h, pA)
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, inline="always")
 def _joint_projection(s, tau, IA, pA, U):
     """U = IA S, and returns (d = S^T U, u = tau - S^T pA) for a revolute joint S = [s; 0]."""
     s0, s1, s2 = s[0], s[1], s[2]
@@ -243,7 +243,7 @@ def _joint_projection(s, tau, IA, pA, U):
     return s0 * U[0] + s1 * U[1] + s2 * U[2], tau - (s0 * pA[0] + s1 * pA[1] + s2 * pA[2])
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, inline="always")
 def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, h, IA_parent, pA_parent):
     """Ia = IA - U U^T / d, pa = pA + Ia c + U u / d (both in place), then added to the parent's:
     IA_p += X^T Ia X, pA_p += X^T pa (FDab.m's backward pass)."""
@@ -321,7 +321,7 @@ def aba(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d
     return qdd
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, inline="always")
 def _solve6(A, b, L, x):
     """x = A^-1 b for a symmetric positive-definite 6x6 A, by Cholesky A = L L^T into the scratch L."""
     for j in range(6):

@@ -16,8 +16,8 @@ import numpy as np
 from numba import njit
 from numba.core import types
 from numba.experimental import structref
-from numba.experimental.jitclass.base import imp_dtor
 from numba.extending import intrinsic
+from numba.np.arrayobj import populate_array
 
 from .numba_cache import configure
 
@@ -243,50 +243,76 @@ class BodyKernelType(types.StructRef):
 class BodyKernel(structref.StructRefProxy):
     """One body's online state in a single object: a frame's call crosses from Python into the kernel
     with a handful of arguments instead of one per array (each costs about 60 ns). Build it with
-    `allocate`."""
+    `allocate`.
+
+    The kernel's fields borrow the arrays (no reference counts of their own): this object holds them, and
+    it is the only way to the kernel, so they live as long as anything can use them."""
+
+    __slots__ = ("_arrays",)
 
     def __new__(cls, *arrays):
-        # numba's own constructor is compiled afresh in every process (about 2 s); this one is cached.
-        # The arrays go as one tuple: a function of *arrays can be compiled ahead (dynamics.warm) only for
-        # its folded argument, which a call of 174 separate arguments would not find.
-        return _new_body_kernel(arrays)
+        if len(arrays) != len(FIELDS):
+            raise ValueError(f"online state: {len(FIELDS)} arrays expected, got {len(arrays)}")
+        shapes = np.zeros((len(FIELDS), 3), np.int64)
+        addresses = np.zeros(len(FIELDS), np.int64)
+        for k, (f, a) in enumerate(zip(FIELDS, arrays)):
+            if not (isinstance(a, np.ndarray) and a.dtype == f.dtype and a.ndim == len(f.shape)
+                    and a.flags.c_contiguous):
+                raise ValueError(f"online state: field {f.name} must be a C-contiguous {len(f.shape)}-d "
+                                 f"{f.dtype.__name__} array")
+            shapes[k, :a.ndim] = a.shape
+            addresses[k] = a.__array_interface__["data"][0]
+        kernel = _new_body_kernel(addresses, shapes)
+        kernel._arrays = arrays
+        return kernel
 
 
 structref.define_boxing(BodyKernelType, BodyKernel)
 
 
 @intrinsic
-def _struct_from_tuple(typingctx, arrays):
-    """A BodyKernel holding the tuple's arrays as its fields, in NAMES order, built in one step of LLVM
-    code: numba's generated constructor (structref.define_constructor) types and lowers one attribute
-    store per field, 6 s of compiling for the 174 fields, where this is a tenth of a second."""
-    if not isinstance(arrays, types.BaseTuple) or len(arrays) != len(NAMES):
-        return None
-    inst = BodyKernelType(list(zip(NAMES, arrays.types)))
+def _borrowing_kernel(typingctx, addresses, shapes):
+    """A kernel_type() struct whose field k is the C-contiguous array at addresses[k] of shape
+    shapes[k, :ndim], built in straight-line LLVM code. numba's own constructor (structref.define_proxy)
+    types and lowers one attribute store per field and takes the arrays as arguments, whose unboxing
+    alone is seconds of compiling for 174 fields; this compiles in a fraction of a second. The fields
+    hold no reference (a null meminfo): their owner keeps them alive (BodyKernel)."""
+    inst = kernel_type()
 
     def codegen(context, builder, sig, args):
-        # as structref.new allocates (a meminfo whose destructor releases every field), then each field
-        # set from the tuple with its own reference
+        # allocated as structref.new does, but with no destructor: the fields hold nothing to release
         data_type = inst.get_data_type()
         alloc_type = context.data_model_manager[data_type].get_value_type()
-        meminfo = context.nrt.meminfo_alloc_dtor(
-            builder, context.get_constant(types.uintp, context.get_abi_sizeof(alloc_type)),
-            imp_dtor(context, builder.module, inst))
+        meminfo = context.nrt.meminfo_alloc(
+            builder, context.get_constant(types.uintp, context.get_abi_sizeof(alloc_type)))
         data_pointer = builder.bitcast(context.nrt.meminfo_data(builder, meminfo), alloc_type.as_pointer())
         data = context.make_helper(builder, data_type, ref=data_pointer)
-        for i, (name, typ) in enumerate(zip(NAMES, arrays.types)):
-            value = builder.extract_value(args[0], i)
-            context.nrt.incref(builder, typ, value)
-            setattr(data, name, value)
+        address = context.make_array(sig.args[0])(context, builder, args[0]).data
+        shape = context.make_array(sig.args[1])(context, builder, args[1]).data
+        for k, (name, typ) in enumerate(inst.field_dict.items()):
+            dims = [builder.load(builder.gep(shape, [context.get_constant(types.intp, 3 * k + d)]))
+                    for d in range(typ.ndim)]
+            itemsize = context.get_abi_sizeof(context.get_data_type(typ.dtype))
+            strides = [context.get_constant(types.intp, itemsize)]
+            for d in range(typ.ndim - 1, 0, -1):
+                strides.insert(0, builder.mul(strides[0], dims[d]))
+            pointer = builder.inttoptr(builder.load(builder.gep(address, [context.get_constant(types.intp, k)])),
+                                       context.get_data_type(typ.dtype).as_pointer())
+            array = context.make_array(typ)(context, builder)
+            populate_array(array, data=pointer, shape=dims, strides=strides,
+                           itemsize=context.get_constant(types.intp, itemsize), meminfo=None)
+            setattr(data, name, array._getvalue())
         struct = context.make_helper(builder, inst)
         struct.meminfo = meminfo
         return struct._getvalue()
-    return inst(arrays), codegen
+    return inst(addresses, shapes), codegen
 
 
-@njit(cache=True)
-def _new_body_kernel(arrays):
-    return _struct_from_tuple(arrays)
+# unoptimised: it runs once per body, and LLVM's scheduler at full optimisation takes a second over its
+# one long block of stores
+@njit(cache=True, _dbg_optnone=True)
+def _new_body_kernel(addresses, shapes):
+    return _borrowing_kernel(addresses, shapes)
 
 
 def kernel_type() -> BodyKernelType:

@@ -50,7 +50,7 @@ SANE_RANGE = 50.0       # m: coordinates beyond this are garbage, treated as mis
 MAX_ROOT_SPEED = 10.0   # m/s: a root moving faster than this between frames is a different body (restart)
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _push(win_t, win_n, win_a, head, count, sums, j, t, n, a, window):
     """Add (n, a) at time t to joint j's rolling window; drop entries older than `window` seconds.
     sums[j] = (sum n, sum n^2, sum a, sum a^2)."""
@@ -74,7 +74,7 @@ def _push(win_t, win_n, win_a, head, count, sums, j, t, n, a, window):
     sums[j, 3] += a * a
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _threshold(sums, count, j, k, alpha):
     """mean + alpha * std of column pair k (0: torque, 2: acceleration) of joint j's window."""
     c = count[j]
@@ -763,7 +763,7 @@ def publish(s, trk):
     s.counters[1] += 1
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _keep_residual(oR, P, out, res, b, k):
     """A trusted joint k (carried by body b) is published as measured, and its residual from the model's
     joint kept in b's frame. Published joints are the measurement where it is trusted, elsewhere the
@@ -782,7 +782,7 @@ def _keep_residual(oR, P, out, res, b, k):
     out[k, 0], out[k, 1], out[k, 2] = p0, p1, p2
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _add_residual(oR, out, res, b, k):
     """An untrusted joint k (carried by body b): the model's joint plus its last trusted residual."""
     r0, r1, r2 = res[k, 0], res[k, 1], res[k, 2]
@@ -817,25 +817,25 @@ def _copy(src, dst):
         dst[i] = src[i]
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _bone_bodies(n):
     """The two bodies of bone n, one per revolute (dynamics.ik's plan): their DOF are dofs.idx_q / idx_v."""
     return 1 + 2 * n, 2 + 2 * n
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _bone_v(n):
     """Indices in v, a and tau of bone n's two revolutes."""
     return idx_v(1 + 2 * n), idx_v(2 + 2 * n)
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _bone_q(n):
     """Indices in q of bone n's two angles."""
     return idx_q(1 + 2 * n), idx_q(2 + 2 * n)
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _stretched(o0, o1, o2, d0, d1, d2, stretch):
     """Whether a bone whose offset from its parent is o is stretched by the measured difference d: off its
     length by more than `stretch` of it, or STRETCH_MIN (bones do not stretch; below that is noise)."""
@@ -844,7 +844,7 @@ def _stretched(o0, o1, o2, d0, d1, d2, stretch):
     return abs(measured - length) > max(stretch * length, STRETCH_MIN)
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _bone_of(bone_joint, k):
     for n in range(bone_joint.shape[0]):
         if bone_joint[n] == k:

@@ -70,7 +70,7 @@ def references(model: Model) -> np.ndarray:
     return out
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _shortest_arc(R, d0, d1, d2, W):
     """W = the rotation carrying R's y axis onto the unit direction d by the shortest arc (a half turn about
     R's x axis where d is opposite). The branch only picks scalars: stores and array arguments stay out of

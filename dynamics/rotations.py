@@ -19,14 +19,14 @@ def quat_to_rot(x, y, z, w):
             2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def quat_to_matrix(qv, R):
     """R (3, 3) = the rotation of the unit quaternion qv = (x, y, z, w)."""
     R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2] = \
         quat_to_rot(qv[0], qv[1], qv[2], qv[3])
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def axis_angle_to_rot(k, c, s):
     """R (R00, ..., R22) of the rotation about the unit axis k by the angle with cosine c and sine s."""
     u = 1.0 - c

@@ -27,7 +27,7 @@ LATERAL_WEIGHT = 4.0    # per m^2 of knee on the wrong side, against m^2 of leg 
 LATERAL_SLACK = 0.02    # m: knees this far across the midline are still plausible (crossed legs, noise)
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _costs(P, ok, Q, qok, pairs):
     """(stay, switch): squared leg displacement from Q to P keeping, or exchanging, the sides."""
     stay = switch = 0.0
@@ -40,7 +40,7 @@ def _costs(P, ok, Q, qok, pairs):
     return stay, switch
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _lateral(P, ok, hips, pairs):
     """(cost as measured, cost exchanged) of the knees' (pairs[0]) sides against the hip axis."""
     hl, hr, kl, kr = hips[0], hips[1], pairs[0, 0], pairs[0, 1]
@@ -59,7 +59,7 @@ def _lateral(P, ok, hips, pairs):
     return LATERAL_WEIGHT * same * same, LATERAL_WEIGHT * exchanged * exchanged
 
 
-@njit(cache=True, forceinline=True)
+@njit(cache=True, inline="always")
 def _exchange(P, ok, pairs, swapped):
     for m in range(pairs.shape[0]):
         l, r = pairs[m, 0], pairs[m, 1]

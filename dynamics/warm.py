@@ -80,7 +80,7 @@ _IK_ARGS = ("bone_joint", "bone_parent", "parent_frame", "a1", "a2", "d0", "pelv
 
 
 def _body_kernel(layout):
-    online_state._new_body_kernel.compile((numba.types.Tuple(_fields(*online_state.NAMES)),))
+    online_state._new_body_kernel.compile((numba.int64[::1], numba.int64[:, ::1]))     # addresses, shapes
 
 
 def _orientation(layout):
