@@ -9,6 +9,9 @@ from .numba_cache import configure
 
 configure()
 
+# scalar helpers are inlined by LLVM (numba_cache.INLINED), with a Python wrapper: tests call them; those
+# taking arrays that callers pass as views made at the call stay inline="always"
+
 ROOT_NQ = 7   # free-flyer configuration: position (3) and unit quaternion (4)
 ROOT_NV = 6   # free-flyer velocity: linear (3) and angular (3)
 

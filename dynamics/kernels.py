@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit, types
 
 from .dofs import idx_q, idx_v, root_component, swap_root
-from .numba_cache import CALLEE_ONLY, configure
+from .numba_cache import INLINED, configure
 from .rotations import axis_angle_to_rot, quat_to_rot
 
 configure()
@@ -42,7 +42,7 @@ def _joint_placement(axis, E_tree, r_tree, theta, E, r):
     r[0], r[1], r[2] = r_tree[0], r_tree[1], r_tree[2]
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, **INLINED)
 def _X_motion(E, r, m, out):
     """out = X m for a motion vector: w' = E w, v' = E (v - r x w)."""
     w0, w1, w2 = m[0], m[1], m[2]
@@ -54,7 +54,7 @@ def _X_motion(E, r, m, out):
         out[3 + k] = E[k, 0] * v0 + E[k, 1] * v1 + E[k, 2] * v2
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, **INLINED)
 def _XT_force_add(E, r, f, out):
     """out += X^T f for a force vector: f' = E^T f, n' = E^T n + r x f'."""
     n0 = E[0, 0] * f[0] + E[1, 0] * f[1] + E[2, 0] * f[2]
@@ -71,7 +71,7 @@ def _XT_force_add(E, r, f, out):
     out[5] += g2
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, **INLINED)
 def _XT_inertia_X_add(E, r, Ia, T, out):
     """out += X^T Ia X for X = [E 0; -E rx E] and a symmetric Ia = [A B; B^T C] (articulated or composite
     inertia to the parent frame; T 6x6 scratch). Rotate the blocks, A' = E^T A E, B' = E^T B E,
@@ -178,7 +178,7 @@ def _joint_velocity(E, r, s, qd, v_parent, v, c):
     v[2] += s2 * qd
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, **INLINED)
 def _bias_acceleration(E, r, a_parent, c, a):
     """a = X a_parent + c: a body's acceleration before its own joint's (FDab.m's a')."""
     _X_motion(E, r, a_parent, a)
@@ -186,7 +186,7 @@ def _bias_acceleration(E, r, a_parent, c, a):
         a[k] += c[k]
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, **INLINED)
 def _add_joint_acceleration(s, qdd, a):
     """a += S qdd for a revolute joint S = [s; 0]."""
     a[0] += s[0] * qdd
@@ -378,7 +378,7 @@ def forward_kinematics(parent, axis, E_tree, r_tree, joint_body, joint_offset, q
     return joints
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, **INLINED)
 def _joint_positions(joint_body, joint_offset, oR, op, joints):
     """The world position of every modelled layout joint from the body placements (NaN for the others)."""
     for k in range(joint_body.shape[0]):
@@ -501,7 +501,7 @@ def momentum(parent, axis, E_tree, r_tree, I, body_mass, body_com, q, v, E, r, o
     return energy
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, **INLINED)
 def _first_nonfinite(x):
     for i in range(x.shape[0]):
         if not np.isfinite(x[i]):
@@ -531,7 +531,7 @@ def first_invalid(q, x1, x2, g, quat_tol):
     return -1
 
 
-@njit(cache=True, forceinline=True, **CALLEE_ONLY)
+@njit(cache=True, **INLINED)
 def _first_misshapen(nb, q, x1, x2, g):
     """-1 if q is (nq,), x1 and x2 (nv,) and g (3,) for nb bodies, else 5 * 10**6 + the first bad one's
     argument number (first_invalid's numbering)."""

@@ -12,6 +12,14 @@ import numba
 # (seen: a segmentation fault calling ik.ik_frame)
 CALLEE_ONLY = dict(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 
+# njit options of a small helper that LLVM inlines into each caller: compiled once, where numba's
+# inline="always" copies the helper's IR and types it again at every call site (a third of hybrid ABA's
+# compile). Only for helpers whose array arguments are the caller's own arrays: an array view made at the
+# call (`E[i]`) is reference-counted around a call, even one LLVM inlines (an atomic increment and
+# decrement per call that numba's pruning leaves: ABA 40 % slower), so helpers called that way stay
+# inline="always". Callee-only: never call one from Python (see CALLEE_ONLY).
+INLINED = dict(forceinline=True, **CALLEE_ONLY)
+
 
 def _writable(path: Path) -> bool:
     try:

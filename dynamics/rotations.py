@@ -10,6 +10,9 @@ from .numba_cache import configure
 
 configure()
 
+# scalar helpers are inlined by LLVM (numba_cache.INLINED), with a Python wrapper: tests call them; those
+# taking arrays that callers pass as views made at the call stay inline="always"
+
 
 @njit(cache=True, forceinline=True)
 def quat_to_rot(x, y, z, w):
