@@ -10,8 +10,11 @@ from .numba_cache import configure
 
 configure()
 
+# scalar helpers are inlined by LLVM (numba_cache.INLINED), with a Python wrapper: tests call them; those
+# taking arrays that callers pass as views made at the call stay inline="always"
 
-@njit(cache=True, inline="always")
+
+@njit(cache=True, forceinline=True)
 def quat_to_rot(x, y, z, w):
     """R (R00, R01, ..., R22) of the unit quaternion x i + y j + z k + w (Pinocchio's xyzw order)."""
     return (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
@@ -36,7 +39,7 @@ def axis_angle_to_rot(k, c, s):
             u * x * z - s * y, u * y * z + s * x, c + u * z * z)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def rot_to_quat(R00, R01, R02, R10, R11, R12, R20, R21, R22, p0, p1, p2, p3):
     """The unit quaternion (x, y, z, w) of R (row by row), of the sign nearest p (continuity: q and -q are
     the same rotation)."""
