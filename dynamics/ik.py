@@ -16,7 +16,7 @@ from numba import njit
 from .dofs import idx_q
 from .model import Model, _read_only
 from .numba_cache import CALLEE_ONLY, configure
-from .rotations import axis_angle_to_rot, quat_to_matrix, rot_to_quat
+from .rotations import axis_angle_rot, quat_to_matrix, rot_to_quat
 
 configure()
 
@@ -58,16 +58,18 @@ def plan(model: Model) -> IKPlan:
 
 
 @njit(cache=True, inline="always")
-def _rot_cs(a, c, s, R):
-    """R = rotation about unit axis a by the angle whose cosine and sine are c, s."""
-    R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2] = axis_angle_to_rot(a, c, s)
-
-
-@njit(cache=True, inline="always")
 def _matmul3(A, B, out):
     for i in range(3):
         for j in range(3):
             out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(cache=True, inline="always")
+def _mul33(a00, a01, a02, a10, a11, a12, a20, a21, a22, b00, b01, b02, b10, b11, b12, b20, b21, b22):
+    """A B of two 3x3 matrices given and returned row by row (the arithmetic of _matmul3)."""
+    return (a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21, a00 * b02 + a01 * b12 + a02 * b22,
+            a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21, a10 * b02 + a11 * b12 + a12 * b22,
+            a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21, a20 * b02 + a21 * b12 + a22 * b22)
 
 
 @njit(cache=True, inline="always")
@@ -76,28 +78,29 @@ def _nearest(t, ref):
 
 
 @njit(cache=True, inline="always")
-def solve_bone(d, a1, a2, d0, t1p, t2p, W):
-    """Angles (t1, t2) with R(a1, t1) R(a2, t2) d0 = d (unit, parent frame), nearest (t1p, t2p); also
-    their cosines and sines (c1, s1, c2, s2), which the caller needs and which cost no more trigonometry."""
-    # R(a2, t2) d0 = cos t2 d0 + sin t2 e with e = a2 x d0 (a2 is perpendicular to d0)
-    e0 = a2[1] * d0[2] - a2[2] * d0[1]
-    e1 = a2[2] * d0[0] - a2[0] * d0[2]
-    e2 = a2[0] * d0[1] - a2[1] * d0[0]
-    c = a1[0] * d[0] + a1[1] * d[1] + a1[2] * d[2]
-    dp0, dp1, dp2 = d[0] - c * a1[0], d[1] - c * a1[1], d[2] - c * a1[2]
+def solve_bone(u0, u1, u2, a10, a11, a12, a20, a21, a22, b0, b1, b2, t1p, t2p):
+    """Angles (t1, t2) with R(a1, t1) R(a2, t2) b = u (unit, parent frame; b the bone's rest direction),
+    nearest (t1p, t2p); also their cosines and sines (c1, s1, c2, s2), which the caller needs and which
+    cost no more trigonometry. Scalars in and out (dynamics.rotations says why)."""
+    # R(a2, t2) b = cos t2 b + sin t2 e with e = a2 x b (a2 is perpendicular to b)
+    e0 = a21 * b2 - a22 * b1
+    e1 = a22 * b0 - a20 * b2
+    e2 = a20 * b1 - a21 * b0
+    c = a10 * u0 + a11 * u1 + a12 * u2
+    dp0, dp1, dp2 = u0 - c * a10, u1 - c * a11, u2 - c * a12
     if np.sqrt(dp0 * dp0 + dp1 * dp1 + dp2 * dp2) < SINGULAR_SIN:
-        # Near the singular direction t1 is undetermined: hold it, fit t2 to R(a1, -t1) d.
+        # Near the singular direction t1 is undetermined: hold it, fit t2 to R(a1, -t1) u.
         c1, s1 = np.cos(t1p), np.sin(t1p)
-        _rot_cs(a1, c1, -s1, W)
-        r0 = W[0, 0] * d[0] + W[0, 1] * d[1] + W[0, 2] * d[2]
-        r1 = W[1, 0] * d[0] + W[1, 1] * d[1] + W[1, 2] * d[2]
-        r2 = W[2, 0] * d[0] + W[2, 1] * d[1] + W[2, 2] * d[2]
-        y, x = r0 * e0 + r1 * e1 + r2 * e2, r0 * d0[0] + r1 * d0[1] + r2 * d0[2]
+        w00, w01, w02, w10, w11, w12, w20, w21, w22 = axis_angle_rot(a10, a11, a12, c1, -s1)
+        r0 = w00 * u0 + w01 * u1 + w02 * u2
+        r1 = w10 * u0 + w11 * u1 + w12 * u2
+        r2 = w20 * u0 + w21 * u1 + w22 * u2
+        y, x = r0 * e0 + r1 * e1 + r2 * e2, r0 * b0 + r1 * b1 + r2 * b2
         n = np.sqrt(x * x + y * y)
         return t1p, _nearest(np.arctan2(y, x), t2p), c1, s1, x / n, y / n
-    # a1 . R(a2, t2) d0 = A cos t2 + B sin t2 = c  ->  t2 = phi +- delta
-    A = a1[0] * d0[0] + a1[1] * d0[1] + a1[2] * d0[2]
-    B = a1[0] * e0 + a1[1] * e1 + a1[2] * e2
+    # a1 . R(a2, t2) b = A cos t2 + B sin t2 = c  ->  t2 = phi +- delta
+    A = a10 * b0 + a11 * b1 + a12 * b2
+    B = a10 * e0 + a11 * e1 + a12 * e2
     r = np.sqrt(A * A + B * B)
     cphi, sphi = A / r, B / r
     cdel = min(1.0, max(-1.0, c / r))
@@ -107,11 +110,11 @@ def solve_bone(d, a1, a2, d0, t1p, t2p, W):
     out1, out2, oc1, os1, oc2, os2 = t1p, t2p, 1.0, 0.0, 1.0, 0.0
     for sign in (1.0, -1.0):
         ct, st = cphi * cdel - sign * sphi * sdel, sphi * cdel + sign * cphi * sdel
-        w0, w1, w2 = ct * d0[0] + st * e0, ct * d0[1] + st * e1, ct * d0[2] + st * e2
-        cw = a1[0] * w0 + a1[1] * w1 + a1[2] * w2
-        wp0, wp1, wp2 = w0 - cw * a1[0], w1 - cw * a1[1], w2 - cw * a1[2]
+        w0, w1, w2 = ct * b0 + st * e0, ct * b1 + st * e1, ct * b2 + st * e2
+        cw = a10 * w0 + a11 * w1 + a12 * w2
+        wp0, wp1, wp2 = w0 - cw * a10, w1 - cw * a11, w2 - cw * a12
         x0, x1, x2 = wp1 * dp2 - wp2 * dp1, wp2 * dp0 - wp0 * dp2, wp0 * dp1 - wp1 * dp0
-        y, x = a1[0] * x0 + a1[1] * x1 + a1[2] * x2, wp0 * dp0 + wp1 * dp1 + wp2 * dp2
+        y, x = a10 * x0 + a11 * x1 + a12 * x2, wp0 * dp0 + wp1 * dp1 + wp2 * dp2
         t1, t2 = _nearest(np.arctan2(y, x), t1p), _nearest(phi + sign * delta, t2p)
         cost = (t1 - t1p) ** 2 + (t2 - t2p) ** 2
         if cost < best:
@@ -173,12 +176,12 @@ def _quat_from_rot(R, prev, out):
 
 @njit(cache=True, **CALLEE_ONLY)
 def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_offset, P, ok, dirs, use_dir,
-             root_pose, q_prev, q, held, Rb, jp, W, d):
+             root_pose, q_prev, q, held, Rb, jp, W):
     """One frame: q from positions P (J, 3) where ok, continuing q_prev; where use_dir[k], bone k takes
     the world direction dirs[k] instead, and where use_dir[root] the root takes root_pose (7,) (how
     repairs are applied). held[k] is set where joint k's
     coordinates were held for lack of data. Scratch: Rb (nbones + 1, 3, 3) bone frames in the world,
-    jp (J, 3) reconstructed joints, W (3, 3, 3), d (3,)."""
+    jp (J, 3) reconstructed joints, W (3, 3, 3) (W[0]: the previous root rotation)."""
     for k in range(held.shape[0]):
         held[k] = False
     root = pelvis[0]
@@ -198,8 +201,7 @@ def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_of
         held[root] = True
     jp[root, 0], jp[root, 1], jp[root, 2] = q[0], q[1], q[2]
     for n in range(bone_joint.shape[0]):
-        k, p = bone_joint[n], bone_parent[n]
-        Rp = Rb[parent_frame[n]]
+        k, p, f = bone_joint[n], bone_parent[n], parent_frame[n]     # Rb[f]: the parent bone's frame
         i1, i2 = idx_q(1 + 2 * n), idx_q(2 + 2 * n)   # bone n's bodies: 1 + 2n, 2 + 2n
         t1, t2 = q_prev[i1], q_prev[i2]
         c1, s1, c2, s2 = np.nan, 0.0, 0.0, 0.0
@@ -211,28 +213,36 @@ def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_of
         if ok[k] or use_dir[k]:
             nw = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
             if nw > 1e-6:
-                for j in range(3):
-                    d[j] = (Rp[0, j] * w0 + Rp[1, j] * w1 + Rp[2, j] * w2) / nw
-                t1, t2, c1, s1, c2, s2 = solve_bone(d, a1[n], a2[n], d0[n], t1, t2, W[1])
+                # the direction in the parent bone's frame
+                u0 = (Rb[f, 0, 0] * w0 + Rb[f, 1, 0] * w1 + Rb[f, 2, 0] * w2) / nw
+                u1 = (Rb[f, 0, 1] * w0 + Rb[f, 1, 1] * w1 + Rb[f, 2, 1] * w2) / nw
+                u2 = (Rb[f, 0, 2] * w0 + Rb[f, 1, 2] * w1 + Rb[f, 2, 2] * w2) / nw
+                t1, t2, c1, s1, c2, s2 = solve_bone(u0, u1, u2, a1[n, 0], a1[n, 1], a1[n, 2], a2[n, 0], a2[n, 1],
+                                                    a2[n, 2], d0[n, 0], d0[n, 1], d0[n, 2], t1, t2)
                 solved = True
         held[k] = not solved
         q[i1], q[i2] = t1, t2
         if not solved:
             c1, s1, c2, s2 = np.cos(t1), np.sin(t1), np.cos(t2), np.sin(t2)
-        _rot_cs(a1[n], c1, s1, W[1])
-        _rot_cs(a2[n], c2, s2, W[2])
-        _matmul3(W[1], W[2], W[0])
-        _matmul3(Rp, W[0], Rb[n + 1])
-        R = Rb[n + 1]
+        # the bone's frame Rb[n + 1] = Rb[f] R(a1, t1) R(a2, t2)
+        x00, x01, x02, x10, x11, x12, x20, x21, x22 = axis_angle_rot(a1[n, 0], a1[n, 1], a1[n, 2], c1, s1)
+        y00, y01, y02, y10, y11, y12, y20, y21, y22 = axis_angle_rot(a2[n, 0], a2[n, 1], a2[n, 2], c2, s2)
+        m00, m01, m02, m10, m11, m12, m20, m21, m22 = _mul33(x00, x01, x02, x10, x11, x12, x20, x21, x22,
+                                                             y00, y01, y02, y10, y11, y12, y20, y21, y22)
+        for i in range(3):
+            g0, g1, g2 = Rb[f, i, 0], Rb[f, i, 1], Rb[f, i, 2]
+            Rb[n + 1, i, 0] = g0 * m00 + g1 * m10 + g2 * m20
+            Rb[n + 1, i, 1] = g0 * m01 + g1 * m11 + g2 * m21
+            Rb[n + 1, i, 2] = g0 * m02 + g1 * m12 + g2 * m22
+        o0, o1, o2 = joint_offset[k, 0], joint_offset[k, 1], joint_offset[k, 2]
         for j in range(3):
-            jp[k, j] = jp[p, j] + (R[j, 0] * joint_offset[k, 0] + R[j, 1] * joint_offset[k, 1]
-                                   + R[j, 2] * joint_offset[k, 2])
+            jp[k, j] = jp[p, j] + (Rb[n + 1, j, 0] * o0 + Rb[n + 1, j, 1] * o1 + Rb[n + 1, j, 2] * o2)
     return q
 
 
 @njit(cache=True)
 def ik_batch(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_offset, P, OK, DIRS, USE, ROOT, q0,
-             KEEP, Q, HELD, Rb, jp, W, d, old):
+             KEEP, Q, HELD, Rb, jp, W, old):
     """IK over T frames, each continuing the previous (frame 0 continues q0). Frames where KEEP[t] keep
     the solution Q[t] (and HELD[t]) they hold, unless a re-solved frame before them changed: then they
     are solved again until the new solution meets the old one (same branch, same turn)."""
@@ -246,7 +256,7 @@ def ik_batch(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_of
             for i in range(old.shape[0]):
                 old[i] = Q[t, i]
         ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_offset, P[t], OK[t], DIRS[t],
-                 USE[t], ROOT[t], prev, Q[t], HELD[t], Rb, jp, W, d)
+                 USE[t], ROOT[t], prev, Q[t], HELD[t], Rb, jp, W)
         chasing = not KEEP[t] or np.abs(Q[t] - old).max() > 1e-9
         prev = Q[t]
     return Q
@@ -262,7 +272,6 @@ class IK:
         self.Rb = np.zeros((nbones + 1, 3, 3))
         self.jp = np.zeros((model.layout.n_joints, 3))
         self.W = np.zeros((3, 3, 3))
-        self.d = np.zeros(3)
         self.old = np.zeros(model.nq)
         p = self.plan
         self._args = (p.bone_joint, p.bone_parent, p.parent_frame, p.a1, p.a2, p.d0, p.pelvis, model.joint_offset)
@@ -297,5 +306,5 @@ class IK:
         ik_batch(*self._args, P, np.ascontiguousarray(OK),   # NaN positions are never read: OK is False there
                  np.ascontiguousarray(directions, dtype=np.float64), np.ascontiguousarray(use, dtype=np.bool_),
                  np.ascontiguousarray(root_pose, dtype=np.float64), q0, keep, Q, HELD, self.Rb, self.jp, self.W,
-                 self.d, self.old)
+                 self.old)
         return Q, HELD

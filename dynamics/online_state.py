@@ -212,7 +212,6 @@ FIELDS = (
     Field("Rb", ("bones+1", 3, 3), F8, SCRATCH, "IK bone frames in the world (row 0: the root)"),
     Field("jp", ("J", 3), F8, SCRATCH, "joints reconstructed by IK"),
     Field("W3", (3, 3, 3), F8, SCRATCH, "IK rotations"),
-    Field("dv", (3,), F8, SCRATCH, "IK direction"),
     Field("orient_O", ("J", 3, 3), F8, SCRATCH, "bone orientation frames"),
     Field("orient_W", (2, 3, 3), F8, SCRATCH, "their rotations"),
     Field("simb", ("nb",), B1, SCRATCH, "bodies simulated (hybrid ABA)"),

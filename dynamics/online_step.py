@@ -220,7 +220,7 @@ def measure(s, t):
     q_out = s.q_out
     q_prev = hist_q[n_hist - 1] if n_hist > 0 else q_out
     ik_frame(s.bone_joint, s.bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.pelvis, s.joint_offset, P, ok, P,
-             s.no_use, q_out[:7], q_prev, q_m, s.held, s.Rb, s.jp, s.W3, s.dv)
+             s.no_use, q_out[:7], q_prev, q_m, s.held, s.Rb, s.jp, s.W3)
     if n_hist == 3:
         for i in range(2):
             hist_t[i] = hist_t[i + 1]
@@ -457,7 +457,7 @@ def point_repair(s):
         s.cfg[C_STRETCH]
     for _ in range(J):
         ik_frame(bone_joint, bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.pelvis, joint_offset, P, ok, P,
-                 s.no_use, s.q_out[:7], q_prev, s.q_m, held, s.Rb, s.jp, s.W3, s.dv)
+                 s.no_use, s.q_out[:7], q_prev, s.q_m, held, s.Rb, s.jp, s.W3)
         again = False
         for n in range(bone_joint.shape[0]):
             k, p = bone_joint[n], bone_parent[n]

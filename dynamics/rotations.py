@@ -32,8 +32,13 @@ def quat_to_matrix(qv, R):
 @njit(cache=True, inline="always")
 def axis_angle_to_rot(k, c, s):
     """R (R00, ..., R22) of the rotation about the unit axis k by the angle with cosine c and sine s."""
+    return axis_angle_rot(k[0], k[1], k[2], c, s)
+
+
+@njit(cache=True, inline="always")
+def axis_angle_rot(x, y, z, c, s):
+    """axis_angle_to_rot of the axis (x, y, z)."""
     u = 1.0 - c
-    x, y, z = k[0], k[1], k[2]
     return (c + u * x * x, u * x * y - s * z, u * x * z + s * y,
             u * x * y + s * z, c + u * y * y, u * y * z - s * x,
             u * x * z - s * y, u * y * z + s * x, c + u * z * z)
