@@ -213,7 +213,6 @@ FIELDS = (
     Field("jp", ("J", 3), F8, SCRATCH, "joints reconstructed by IK"),
     Field("W3", (3, 3, 3), F8, SCRATCH, "IK rotations"),
     Field("orient_O", ("J", 3, 3), F8, SCRATCH, "bone orientation frames"),
-    Field("orient_W", (2, 3, 3), F8, SCRATCH, "their rotations"),
     Field("simb", ("nb",), B1, SCRATCH, "bodies simulated (hybrid ABA)"),
     Field("flag", ("J",), B1, SCRATCH, "torque over its threshold"),
     Field("anom", ("J",), B1, SCRATCH, "acceleration over its threshold"),

@@ -749,8 +749,8 @@ def publish(s, trk):
     extremity_step(s.ext_joint, s.ext_anchor, s.ext_hand, s.ext_length, s.P, ok, trk, trusted, joints_out, s.ext_ref,
                    s.ext_have, s.ext_spread, s.ext_stable, s.ext_last, state_out, torque_out, cause_out)
     orient = s.orient
-    orient_pose(s.orient_order, s.lparent, s.orient_ref, s.q_out, joints_out, s.orient_R, s.orient_O, s.orient_W,
-                orient, orient)
+    orient_pose(s.orient_order, s.lparent, s.orient_ref, s.q_out, joints_out, s.orient_R, s.orient_O, orient,
+                orient)
     joints32, torque32, threshold_out, threshold32, orient32 = s.joints32, s.torque32, s.threshold_out, \
         s.threshold32, s.orient32
     for k in range(modelled.shape[0]):

@@ -31,7 +31,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-from .ik import _copy33, _matmul3, _root_frame, plan
+from .ik import _copy33, _mul33, _root_frame, plan
 from .layouts import Layout, get_layout
 from .model import Model, _read_only, body_model
 from .numba_cache import CALLEE_ONLY, configure
@@ -71,48 +71,49 @@ def references(model: Model) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def _shortest_arc(R, d0, d1, d2, W):
-    """W = the rotation carrying R's y axis onto the unit direction d by the shortest arc (a half turn about
-    R's x axis where d is opposite). The branch only picks scalars: stores and array arguments stay out of
-    it (dynamics.rotations says why)."""
-    y0, y1, y2 = R[0, 1], R[1, 1], R[2, 1]
-    x0, x1, x2 = R[0, 0], R[1, 0], R[2, 0]
+def _shortest_arc(x0, x1, x2, y0, y1, y2, d0, d1, d2):
+    """The rotation (row by row) carrying the y axis of a frame with axes x, y onto the unit direction d
+    by the shortest arc (a half turn about x where d is opposite). Scalars in and out (dynamics.rotations
+    says why)."""
     c = y0 * d0 + y1 * d1 + y2 * d2
     if c < -0.999999:
-        w00, w01, w02 = 2 * x0 * x0 - 1, 2 * x0 * x1, 2 * x0 * x2
-        w10, w11, w12 = 2 * x1 * x0, 2 * x1 * x1 - 1, 2 * x1 * x2
-        w20, w21, w22 = 2 * x2 * x0, 2 * x2 * x1, 2 * x2 * x2 - 1
-    else:
-        v0, v1, v2 = y1 * d2 - y2 * d1, y2 * d0 - y0 * d2, y0 * d1 - y1 * d0
-        f = 1.0 / (1.0 + c)
-        w00, w01, w02 = 1 - f * (v1 * v1 + v2 * v2), -v2 + f * v0 * v1, v1 + f * v0 * v2
-        w10, w11, w12 = v2 + f * v0 * v1, 1 - f * (v0 * v0 + v2 * v2), -v0 + f * v1 * v2
-        w20, w21, w22 = -v1 + f * v0 * v2, v0 + f * v1 * v2, 1 - f * (v0 * v0 + v1 * v1)
-    W[0, 0], W[0, 1], W[0, 2] = w00, w01, w02
-    W[1, 0], W[1, 1], W[1, 2] = w10, w11, w12
-    W[2, 0], W[2, 1], W[2, 2] = w20, w21, w22
+        return (2 * x0 * x0 - 1, 2 * x0 * x1, 2 * x0 * x2,
+                2 * x1 * x0, 2 * x1 * x1 - 1, 2 * x1 * x2,
+                2 * x2 * x0, 2 * x2 * x1, 2 * x2 * x2 - 1)
+    v0, v1, v2 = y1 * d2 - y2 * d1, y2 * d0 - y0 * d2, y0 * d1 - y1 * d0
+    f = 1.0 / (1.0 + c)
+    return (1 - f * (v1 * v1 + v2 * v2), -v2 + f * v0 * v1, v1 + f * v0 * v2,
+            v2 + f * v0 * v1, 1 - f * (v0 * v0 + v2 * v2), -v0 + f * v1 * v2,
+            -v1 + f * v0 * v2, v0 + f * v1 * v2, 1 - f * (v0 * v0 + v1 * v1))
 
 
 @njit(cache=True, **CALLEE_ONLY)
-def orient_frame(order, parents, ref, R_root, joints, O, W, prev, out):
+def orient_frame(order, parents, ref, R_root, joints, O, prev, out):
     """Orientations out (J, 4) of the published joints (J, 3) with root rotation R_root (3, 3), each
     quaternion in the hemisphere of prev (J, 4; may be out itself). `order`: the non-root joints, parents
-    first. Scratch: O (J, 3, 3), W (2, 3, 3). Each bone's frame: its parent's carried to the reference
-    (ref), then turned by the shortest arc onto the bone."""
+    first. Scratch: O (J, 3, 3). Each bone's frame: its parent's carried to the reference (ref), then
+    turned by the shortest arc onto the bone; in scalars, stored once."""
     for i in range(parents.shape[0]):
         if parents[i] < 0:
             _copy33(R_root, O[i])
     for i in range(order.shape[0]):
         k = order[i]
         p = parents[k]
-        _matmul3(O[p], ref[k], W[0])
+        a00, a01, a02, a10, a11, a12, a20, a21, a22 = _mul33(
+            O[p, 0, 0], O[p, 0, 1], O[p, 0, 2], O[p, 1, 0], O[p, 1, 1], O[p, 1, 2], O[p, 2, 0], O[p, 2, 1], O[p, 2, 2],
+            ref[k, 0, 0], ref[k, 0, 1], ref[k, 0, 2], ref[k, 1, 0], ref[k, 1, 1], ref[k, 1, 2], ref[k, 2, 0],
+            ref[k, 2, 1], ref[k, 2, 2])
         d0, d1, d2 = joints[k, 0] - joints[p, 0], joints[k, 1] - joints[p, 1], joints[k, 2] - joints[p, 2]
         n = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        if n < 1e-9:
-            _copy33(W[0], O[k])
-        else:
-            _shortest_arc(W[0], d0 / n, d1 / n, d2 / n, W[1])
-            _matmul3(W[1], W[0], O[k])
+        m00, m01, m02, m10, m11, m12, m20, m21, m22 = a00, a01, a02, a10, a11, a12, a20, a21, a22
+        if n >= 1e-9:
+            w00, w01, w02, w10, w11, w12, w20, w21, w22 = _shortest_arc(a00, a10, a20, a01, a11, a21, d0 / n, d1 / n,
+                                                                        d2 / n)
+            m00, m01, m02, m10, m11, m12, m20, m21, m22 = _mul33(w00, w01, w02, w10, w11, w12, w20, w21, w22,
+                                                                 a00, a01, a02, a10, a11, a12, a20, a21, a22)
+        O[k, 0, 0], O[k, 0, 1], O[k, 0, 2] = m00, m01, m02
+        O[k, 1, 0], O[k, 1, 1], O[k, 1, 2] = m10, m11, m12
+        O[k, 2, 0], O[k, 2, 1], O[k, 2, 2] = m20, m21, m22
     for k in range(out.shape[0]):
         out[k, 0], out[k, 1], out[k, 2], out[k, 3] = rot_to_quat(
             O[k, 0, 0], O[k, 0, 1], O[k, 0, 2], O[k, 1, 0], O[k, 1, 1], O[k, 1, 2], O[k, 2, 0], O[k, 2, 1], O[k, 2, 2],
@@ -121,25 +122,25 @@ def orient_frame(order, parents, ref, R_root, joints, O, W, prev, out):
 
 
 @njit(cache=True)
-def orient_pose(order, parents, ref, q, joints, R, O, W, prev, out):
+def orient_pose(order, parents, ref, q, joints, R, O, prev, out):
     """orient_frame with the root rotation of model coordinates q (nq,) (R: scratch (3, 3))."""
     quat_to_matrix(q[3:7], R)
-    return orient_frame(order, parents, ref, R, joints, O, W, prev, out)
+    return orient_frame(order, parents, ref, R, joints, O, prev, out)
 
 
 @njit(cache=True)
-def orient_measured(order, parents, ref, pelvis, P, ok, joints, R_prev, R, O, W, prev, out):
+def orient_measured(order, parents, ref, pelvis, P, ok, joints, R_prev, R, O, prev, out):
     """orient_frame with the root rotation measured from the pelvis in P where ok (else R_prev)."""
     _root_frame(P, ok, pelvis, R_prev, R)
-    return orient_frame(order, parents, ref, R, joints, O, W, prev, out)
+    return orient_frame(order, parents, ref, R, joints, O, prev, out)
 
 
 @njit(cache=True)
-def orient_batch(order, parents, ref, Q, JOINTS, R, O, W, first, OUT):
+def orient_batch(order, parents, ref, Q, JOINTS, R, O, first, OUT):
     """orient_pose over T frames, each continuing the previous (frame 0 continues `first`)."""
     prev = first
     for t in range(Q.shape[0]):
-        orient_pose(order, parents, ref, Q[t], JOINTS[t], R, O, W, prev, OUT[t])
+        orient_pose(order, parents, ref, Q[t], JOINTS[t], R, O, prev, OUT[t])
         prev = OUT[t]
     return OUT
 
@@ -170,25 +171,25 @@ class Orientation:
         self._args = (self.order, self.parents, self.ref)
         self._pelvis = plan(model).pelvis
         self.R, self.R_prev = np.eye(3), np.eye(3)
-        self.O, self.W = np.zeros((J, 3, 3)), np.zeros((2, 3, 3))
+        self.O = np.zeros((J, 3, 3))
         self.out = np.zeros((J, 4))
         self.out[:, 3] = 1.0
 
     def pose(self, q: np.ndarray, joints: np.ndarray) -> np.ndarray:
         """Orientations for model coordinates q (nq,) whose published joints are `joints` (J, 3)."""
-        return orient_pose(*self._args, q, joints, self.R, self.O, self.W, self.out, self.out)
+        return orient_pose(*self._args, q, joints, self.R, self.O, self.out, self.out)
 
     def measured(self, P: np.ndarray, ok: np.ndarray, joints: np.ndarray) -> np.ndarray:
         """Orientations for measured positions P (J, 3) usable where ok (J,), published as `joints`."""
         self.R_prev[:] = self.R
-        return orient_measured(*self._args, self._pelvis, P, ok, joints, self.R_prev, self.R, self.O, self.W,
-                               self.out, self.out)
+        return orient_measured(*self._args, self._pelvis, P, ok, joints, self.R_prev, self.R, self.O, self.out,
+                               self.out)
 
     def batch(self, Q: np.ndarray, joints: np.ndarray) -> np.ndarray:
         """Orientations (T, J, 4) of T poses Q (T, nq) with published joints (T, J, 3), continuing `out`."""
         OUT = np.empty((len(Q), self.out.shape[0], 4))
         orient_batch(*self._args, np.ascontiguousarray(Q, dtype=np.float64),
-                     np.ascontiguousarray(joints, dtype=np.float64), self.R, self.O, self.W, self.out, OUT)
+                     np.ascontiguousarray(joints, dtype=np.float64), self.R, self.O, self.out, OUT)
         if len(Q):
             self.out[:] = OUT[-1]
         return OUT

@@ -90,7 +90,7 @@ def _orientation(layout):
 
     o, t = Orientation(layout), numba.typeof
     P, ok = np.zeros((1, 3)), np.zeros(1, np.bool_)     # stand-ins of their types
-    orient_measured.compile(tuple(map(t, (*o._args, o._pelvis, P, ok, P, o.R_prev, o.R, o.O, o.W, o.out, o.out))))
+    orient_measured.compile(tuple(map(t, (*o._args, o._pelvis, P, ok, P, o.R_prev, o.R, o.O, o.out, o.out))))
 
 
 def _placements(layout):
