@@ -164,6 +164,7 @@ class BodyState:
             q_out=model.neutral(), joints32=self.out[0], raw32=self.out[1], state_out=self.out[2],
             torque32=self.out[3], threshold32=self.out[4], cause_out=self.out[5])
         self.q_out = self.arrays["q_out"]     # the published configuration (float64)
+        self.q32 = self.arrays["q32"]         # ... as published (float32)
 
     def _length_spread(self, P: np.ndarray) -> np.ndarray:
         """(J,) the squared spread each bone's measured length starts at: its standard deviation over the
@@ -268,9 +269,12 @@ class Pipeline:
                 log.exception("body %s: step failed at t=%.3f; restarting its state", body.id, t)
                 state = bodies[body.id] = BodyState(self.layout, body.id, self.settings)
                 joints, raw, st, torque, threshold, cause, orient = state.step(t, body, gravity)
-            out.append(CorrectedBody(body.id, joints.copy(), raw.copy(), st.copy(), torque.copy(),
-                                     np.asarray(body.state, np.uint8), threshold.copy(), orient.copy(), cause.copy(),
-                                     q=None if state._run is None else state.q_out.astype(np.float32)))
+            track = body.state
+            if not (track.__class__ is np.ndarray and track.dtype is _U1):
+                track = np.asarray(track, np.uint8)
+            out.append(CorrectedBody(body.id, joints.copy(), raw.copy(), st.copy(), torque.copy(), track,
+                                     threshold.copy(), orient.copy(), cause.copy(),
+                                     None if state._run is None else state.q32.copy()))
         # bodies unseen for `forget` s are dropped (none can be when the one known body was seen just now)
         forget = self.settings.forget
         if not (len(out) == len(bodies) <= 1 and forget >= 0):

@@ -187,6 +187,7 @@ FIELDS = (
     Field("threshold32", ("J",), F4, STATE, "threshold_out as published (float32)"),
     Field("orient", ("J", 4), F8, STATE, "published bone orientations (unit quaternions xyzw)"),
     Field("orient32", ("J", 4), F4, STATE, "orient as published (float32)"),
+    Field("q32", ("nq",), F4, STATE, "q_out as published (float32)"),
     Field("orient_R", (3, 3), F8, STATE, "the published root rotation"),
     Field("counters", (2,), I8, STATE, "frames in the history, frames processed"),
     # kernel scratch (dynamics.kernels, dynamics.ik)

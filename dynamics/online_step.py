@@ -760,6 +760,9 @@ def publish(s, trk):
         threshold32[k] = threshold_out[k]
         for j in range(4):
             orient32[k, j] = orient[k, j]
+    q_out, q32 = s.q_out, s.q32
+    for i in range(q_out.shape[0]):
+        q32[i] = q_out[i]
     s.counters[1] += 1
 
 
