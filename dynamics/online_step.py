@@ -53,10 +53,13 @@ MAX_ROOT_SPEED = 10.0   # m/s: a root moving faster than this between frames is 
 @njit(cache=True, inline="always")
 def _push(win_t, win_n, win_a, head, count, sums, j, t, n, a, window):
     """Add (n, a) at time t to joint j's rolling window; drop entries older than `window` seconds.
-    sums[j] = (sum n, sum n^2, sum a, sum a^2)."""
+    sums[j] = (sum n, sum n^2, sum a, sum a^2). The ring's indices wrap by a comparison, not `%` (an
+    integer division, about 10 ns; 0 <= head < W and 0 <= count <= W)."""
     W = win_t.shape[1]
     while count[j] > 0:
-        tail = (head[j] - count[j]) % W
+        tail = head[j] - count[j]
+        if tail < 0:
+            tail += W
         if t - win_t[j, tail] <= window and count[j] < W:
             break
         on, oa = win_n[j, tail], win_a[j, tail]
@@ -66,7 +69,7 @@ def _push(win_t, win_n, win_a, head, count, sums, j, t, n, a, window):
         sums[j, 3] -= oa * oa
         count[j] -= 1
     win_t[j, head[j]], win_n[j, head[j]], win_a[j, head[j]] = t, n, a
-    head[j] = (head[j] + 1) % W
+    head[j] = head[j] + 1 if head[j] + 1 < W else 0
     count[j] += 1
     sums[j, 0] += n
     sums[j, 1] += n * n
