@@ -15,7 +15,7 @@ from numba import njit
 
 from .dofs import idx_q
 from .model import Model, _read_only
-from .numba_cache import CALLEE_ONLY, configure
+from .numba_cache import CALLEE_ONLY, INLINED, configure
 from .rotations import axis_angle_rot, quat_to_matrix, rot_to_quat
 
 configure()
@@ -57,7 +57,7 @@ def plan(model: Model) -> IKPlan:
                   pelvis=_read_only(np.array([lay.root] + [lay.index(n) for n in PELVIS[lay.name]], dtype=np.int64)))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, **INLINED)
 def _mul33(a00, a01, a02, a10, a11, a12, a20, a21, a22, b00, b01, b02, b10, b11, b12, b20, b21, b22):
     """A B of two 3x3 matrices given and returned row by row."""
     return (a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21, a00 * b02 + a01 * b12 + a02 * b22,
@@ -70,7 +70,7 @@ def _nearest(t, ref):
     return t + 2.0 * np.pi * np.round((ref - t) / (2.0 * np.pi))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, **INLINED)
 def solve_bone(u0, u1, u2, a10, a11, a12, a20, a21, a22, b0, b1, b2, t1p, t2p):
     """Angles (t1, t2) with R(a1, t1) R(a2, t2) b = u (unit, parent frame; b the bone's rest direction),
     nearest (t1p, t2p); also their cosines and sines (c1, s1, c2, s2), which the caller needs and which

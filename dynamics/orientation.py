@@ -34,7 +34,7 @@ from numba import njit
 from .ik import _copy33, _mul33, _root_frame, plan
 from .layouts import Layout, get_layout
 from .model import Model, _read_only, body_model
-from .numba_cache import CALLEE_ONLY, configure
+from .numba_cache import CALLEE_ONLY, INLINED, configure
 from .rotations import quat_to_matrix, rot_to_quat
 
 configure()
@@ -70,7 +70,7 @@ def references(model: Model) -> np.ndarray:
     return out
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, **INLINED)
 def _shortest_arc(x0, x1, x2, y0, y1, y2, d0, d1, d2):
     """The rotation (row by row) carrying the y axis of a frame with axes x, y onto the unit direction d
     by the shortest arc (a half turn about x where d is opposite). Scalars in and out (dynamics.rotations

@@ -35,7 +35,7 @@ def axis_angle_to_rot(k, c, s):
     return axis_angle_rot(k[0], k[1], k[2], c, s)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def axis_angle_rot(x, y, z, c, s):
     """axis_angle_to_rot of the axis (x, y, z)."""
     u = 1.0 - c
