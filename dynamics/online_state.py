@@ -187,6 +187,7 @@ FIELDS = (
     Field("threshold32", ("J",), F4, STATE, "threshold_out as published (float32)"),
     Field("orient", ("J", 4), F8, STATE, "published bone orientations (unit quaternions xyzw)"),
     Field("orient32", ("J", 4), F4, STATE, "orient as published (float32)"),
+    Field("q32", ("nq",), F4, STATE, "q_out as published (float32)"),
     Field("orient_R", (3, 3), F8, STATE, "the published root rotation"),
     Field("counters", (2,), I8, STATE, "frames in the history, frames processed"),
     # kernel scratch (dynamics.kernels, dynamics.ik)
@@ -212,9 +213,7 @@ FIELDS = (
     Field("Rb", ("bones+1", 3, 3), F8, SCRATCH, "IK bone frames in the world (row 0: the root)"),
     Field("jp", ("J", 3), F8, SCRATCH, "joints reconstructed by IK"),
     Field("W3", (3, 3, 3), F8, SCRATCH, "IK rotations"),
-    Field("dv", (3,), F8, SCRATCH, "IK direction"),
     Field("orient_O", ("J", 3, 3), F8, SCRATCH, "bone orientation frames"),
-    Field("orient_W", (2, 3, 3), F8, SCRATCH, "their rotations"),
     Field("simb", ("nb",), B1, SCRATCH, "bodies simulated (hybrid ABA)"),
     Field("flag", ("J",), B1, SCRATCH, "torque over its threshold"),
     Field("anom", ("J",), B1, SCRATCH, "acceleration over its threshold"),

@@ -53,10 +53,13 @@ MAX_ROOT_SPEED = 10.0   # m/s: a root moving faster than this between frames is 
 @njit(cache=True, inline="always")
 def _push(win_t, win_n, win_a, head, count, sums, j, t, n, a, window):
     """Add (n, a) at time t to joint j's rolling window; drop entries older than `window` seconds.
-    sums[j] = (sum n, sum n^2, sum a, sum a^2)."""
+    sums[j] = (sum n, sum n^2, sum a, sum a^2). The ring's indices wrap by a comparison, not `%` (an
+    integer division, about 10 ns; 0 <= head < W and 0 <= count <= W)."""
     W = win_t.shape[1]
     while count[j] > 0:
-        tail = (head[j] - count[j]) % W
+        tail = head[j] - count[j]
+        if tail < 0:
+            tail += W
         if t - win_t[j, tail] <= window and count[j] < W:
             break
         on, oa = win_n[j, tail], win_a[j, tail]
@@ -66,7 +69,7 @@ def _push(win_t, win_n, win_a, head, count, sums, j, t, n, a, window):
         sums[j, 3] -= oa * oa
         count[j] -= 1
     win_t[j, head[j]], win_n[j, head[j]], win_a[j, head[j]] = t, n, a
-    head[j] = (head[j] + 1) % W
+    head[j] = head[j] + 1 if head[j] + 1 < W else 0
     count[j] += 1
     sums[j, 0] += n
     sums[j, 1] += n * n
@@ -220,7 +223,7 @@ def measure(s, t):
     q_out = s.q_out
     q_prev = hist_q[n_hist - 1] if n_hist > 0 else q_out
     ik_frame(s.bone_joint, s.bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.pelvis, s.joint_offset, P, ok, P,
-             s.no_use, q_out[:7], q_prev, q_m, s.held, s.Rb, s.jp, s.W3, s.dv)
+             s.no_use, q_out[:7], q_prev, q_m, s.held, s.Rb, s.jp, s.W3)
     if n_hist == 3:
         for i in range(2):
             hist_t[i] = hist_t[i + 1]
@@ -457,7 +460,7 @@ def point_repair(s):
         s.cfg[C_STRETCH]
     for _ in range(J):
         ik_frame(bone_joint, bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.pelvis, joint_offset, P, ok, P,
-                 s.no_use, s.q_out[:7], q_prev, s.q_m, held, s.Rb, s.jp, s.W3, s.dv)
+                 s.no_use, s.q_out[:7], q_prev, s.q_m, held, s.Rb, s.jp, s.W3)
         again = False
         for n in range(bone_joint.shape[0]):
             k, p = bone_joint[n], bone_parent[n]
@@ -749,8 +752,8 @@ def publish(s, trk):
     extremity_step(s.ext_joint, s.ext_anchor, s.ext_hand, s.ext_length, s.P, ok, trk, trusted, joints_out, s.ext_ref,
                    s.ext_have, s.ext_spread, s.ext_stable, s.ext_last, state_out, torque_out, cause_out)
     orient = s.orient
-    orient_pose(s.orient_order, s.lparent, s.orient_ref, s.q_out, joints_out, s.orient_R, s.orient_O, s.orient_W,
-                orient, orient)
+    orient_pose(s.orient_order, s.lparent, s.orient_ref, s.q_out, joints_out, s.orient_R, s.orient_O, orient,
+                orient)
     joints32, torque32, threshold_out, threshold32, orient32 = s.joints32, s.torque32, s.threshold_out, \
         s.threshold32, s.orient32
     for k in range(modelled.shape[0]):
@@ -760,6 +763,9 @@ def publish(s, trk):
         threshold32[k] = threshold_out[k]
         for j in range(4):
             orient32[k, j] = orient[k, j]
+    q_out, q32 = s.q_out, s.q32
+    for i in range(q_out.shape[0]):
+        q32[i] = q_out[i]
     s.counters[1] += 1
 
 

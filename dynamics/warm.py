@@ -76,7 +76,7 @@ def _kernel(fn, *names):
 
 _MODEL = ("parent", "axis", "E_tree", "r_tree", "I")
 _IK_ARGS = ("bone_joint", "bone_parent", "parent_frame", "a1", "a2", "d0", "pelvis", "joint_offset", "P", "ok", "P",
-            "no_use", "q_out", "q_m", "q_m", "held", "Rb", "jp", "W3", "dv")
+            "no_use", "q_out", "q_m", "q_m", "held", "Rb", "jp", "W3")
 
 
 def _body_kernel(layout):
@@ -90,7 +90,7 @@ def _orientation(layout):
 
     o, t = Orientation(layout), numba.typeof
     P, ok = np.zeros((1, 3)), np.zeros(1, np.bool_)     # stand-ins of their types
-    orient_measured.compile(tuple(map(t, (*o._args, o._pelvis, P, ok, P, o.R_prev, o.R, o.O, o.W, o.out, o.out))))
+    orient_measured.compile(tuple(map(t, (*o._args, o._pelvis, P, ok, P, o.R_prev, o.R, o.O, o.out, o.out))))
 
 
 def _placements(layout):
