@@ -49,18 +49,19 @@ def test_daemon_recorder_and_watch_under_a_hostile_peer(tmp_path):
         return subprocess.Popen([sys.executable, "-m", "physkel", *map(str, args)], cwd=REPO, env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
-    daemon = start("serve", "--source", f"replay:{FIXTURE}?loop=1&speed=3&delay=8", "--listen", endpoint(port),
+    # the replay starts 12 s after serving: the recorder and watch start beside the daemon (their sessions
+    # connect once it listens) and must have subscribed by then, even on a loaded machine
+    daemon = start("serve", "--source", f"replay:{FIXTURE}?loop=1&speed=3&delay=12", "--listen", endpoint(port),
                    "--sensor-id", "t20", env=daemon_env)
-    procs = [daemon]
+    rec = start("record", "-o", tmp_path / "h.physkel", *peers)
+    watch = start("watch", *peers)
+    procs = [daemon, rec, watch]
     try:
         probe = session(connect=[endpoint(port)])
         assert wait_alive(probe, "t20")
         reference = Published("t20")
         probe.declare_subscriber("physkel/t20/frames", reference)
-        rec = start("record", "-o", tmp_path / "h.physkel", *peers)
-        watch = start("watch", *peers)
-        procs += [rec, watch]
-        assert '"recording"' in rec.stderr.readline()    # subscribed (the replay starts 8 s after serving)
+        assert '"recording"' in rec.stderr.readline()    # subscribed
         assert watch.stdout.readline()
         bad = subprocess.Popen([sys.executable, str(REPO / "tests/hostile.py"), "--listen", endpoint(hostile_port),
                                 "--connect", endpoint(port), "--sensor", "t20"], cwd=REPO, env=env,
