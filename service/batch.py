@@ -197,7 +197,12 @@ def run(files: list[Path], outdir: Path, config: dict, mode: str, jobs: int | No
         with ProcessPoolExecutor(jobs, mp_context=_context()) as pool:
             # the largest first, so that no worker is left with a long file at the end
             order = sorted(zip(files, targets), key=lambda ft: -_size(ft[0]))
-            pending = {pool.submit(_job, src, dst, config, mode): (src, dst) for src, dst in order}
+            pending = {}
+            for src, dst in order:
+                try:
+                    pending[pool.submit(_job, src, dst, config, mode)] = (src, dst)
+                except BrokenProcessPool:   # a worker died before every file was handed out
+                    account(src, _died(src))
             while pending:
                 done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
                 for future in done:
@@ -206,12 +211,16 @@ def run(files: list[Path], outdir: Path, config: dict, mode: str, jobs: int | No
                         result = future.result()
                     except BrokenProcessPool:   # a worker died (killed, out of memory): the pool is gone
                         dst.unlink(missing_ok=True)
-                        result = f"{src}: not corrected, a worker process died (killed, or out of memory)"
+                        result = _died(src)
                     account(src, result)
                 progress.draw(summary)
     progress.close()
     summary.seconds = time.monotonic() - t0
     return summary
+
+
+def _died(src: Path) -> str:
+    return f"{src}: not corrected, a worker process died (killed, or out of memory)"
 
 
 def _context():
