@@ -73,6 +73,9 @@ INFERRED_EASE = 0.75    # the onset bar times this when the sensor calls every j
 QUIET_FRAMES = 3        # frames after a release in which the limb's snap back is not held against
 VEL_WEIGHT = 0.5        # weight of the newest slope in the running velocity
 PARTNER_BOUND = 3.0     # the other limb's say is bounded by this many of this limb's standard deviations
+RADIAL_FIT = 0.1        # share of the first bone's length within which pushing a shrunk limb back out fits it,
+RADIAL_SIGMAS = 3.0     # ... plus this many standard deviations of the error the push amplifies
+RADIAL_LEAST = 0.1      # the least measured share of the distal bones' length that is pushed back out
 
 
 def limb_plan(layout):
@@ -96,7 +99,7 @@ def _ema(old, new, w):
 
 @njit(cache=True)
 def _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_var, sh_w):
-    """(shrink, bar, middle) of limb i: the share its distal bones (those whose parent is in the limb)
+    """(shrink, bar, middle, spread) of limb i: the share its distal bones (those whose parent is in the limb)
     measure short of their calibrated length (0 without data), the onset bar max(SHRINK_MIN, running mean
     + SHRINK_SPREAD running standard deviations) and the running mean, the running moments corrected for
     having started at zero (sh_w: the weight they hold)."""
@@ -109,7 +112,7 @@ def _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_va
             continue
         p = lparent[k]
         if not (ok[k] and ok[p]):
-            return 0.0, SHRINK_MIN, 0.0
+            return 0.0, SHRINK_MIN, 0.0, 0.0
         if p == c:
             continue
         length += np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
@@ -117,7 +120,40 @@ def _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_va
     shrink = 1.0 - measured / length if length > 0 else 0.0
     m = sh_mean[i] / sh_w[i] if sh_w[i] > 0 else 0.0
     spread = np.sqrt(max(sh_var[i] / sh_w[i] - m * m, 0.0)) if sh_w[i] > 0 else 0.0
-    return shrink, max(SHRINK_MIN, m + SHRINK_SPREAD * spread), m
+    return shrink, max(SHRINK_MIN, m + SHRINK_SPREAD * spread), m, spread
+
+
+@njit(cache=True)
+def _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, scale, sigma, n, occl):
+    """Limb i's input pushed back out from its torso joint (the middle of the spine for an arm: its
+    carrier's grandparent; the pelvis for a leg: its carrier's parent) by 1 / scale, if that explains its
+    first bone; whether it was. A limb the sensor pulls into the torso is pulled along the lines to the
+    torso, every joint by one share: its bones shrink by that share and keep their directions, so the
+    share its distal bones measure of their recent length, scale (standard deviation sigma), gives where
+    the limb is. It is taken only where it puts the first bone (carrier to first joint, which the share
+    was not measured on) back to its length, within RADIAL_FIT of it plus RADIAL_SIGMAS times the error
+    the push amplifies (the first joint's distance from the torso joint times sigma / scale): an
+    independent check of the model."""
+    c = carrier[i]
+    mc = lparent[lparent[c]] if i < 2 else lparent[c]
+    k = limb_joint[i, 0]
+    if mc < 0 or not ok[mc] or scale < RADIAL_LEAST or n == 0:
+        return False
+    length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+    d = 0.0
+    r = 0.0
+    for j in range(3):
+        x = (P[k, j] - P[mc, j]) / scale
+        d += (P[mc, j] + x - P[c, j]) ** 2
+        r += x * x
+    if abs(np.sqrt(d) - length) > RADIAL_FIT * length + RADIAL_SIGMAS * np.sqrt(r) * sigma / scale:
+        return False
+    for m in range(n):
+        k = limb_joint[i, m]
+        occl[k] = True
+        for j in range(3):
+            P[k, j] = P[mc, j] + (P[k, j] - P[mc, j]) / scale
+    return True
 
 
 @njit(cache=True)
@@ -155,7 +191,7 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
         for m in range(limb_joint.shape[1]):
             if limb_joint[i, m] >= 0:
                 n += 1
-        shrink, bar, middle = _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_var, sh_w)
+        shrink, bar, middle, spread = _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_var, sh_w)
         # what was published last frame, if it was not this limb's own prediction, is its trusted state;
         # not while the limb is a candidate for a freeze or starts to shrink (that frame may be its first)
         h = (t - dt) - tlast[i]
@@ -274,6 +310,9 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             # into the body shortens them, it need not turn them); its first bone is the prediction,
             # blended with the measured direction while the shrink is small
             trust = 1.0 if kind[i] == 1 else min(1.0, max(0.0, (shrink - SHRINK_SOME) / (SHRINK_FULL - SHRINK_SOME)))
+            if kind[i] == 2 and _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok,
+                                          (1.0 - shrink) / (1.0 - middle), spread / (1.0 - middle), n, occl):
+                n = 0                       # pushed back out: nothing left to predict
             for m in range(n):
                 k, ko = limb_joint[i, m], limb_joint[o, m]
                 occl[k] = True
@@ -358,7 +397,8 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
         distal = [k for k in js if parents[k] != c]
         length = sum(np.linalg.norm(joint_offset[k]) for k in distal)
         measured = sum(np.linalg.norm(P[:, k] - P[:, parents[k]], axis=1) for k in distal)
-        trust = np.clip((1.0 - measured / length - SHRINK_SOME) / (SHRINK_FULL - SHRINK_SOME), 0.0, 1.0)
+        shrunk_by = 1.0 - measured / length
+        trust = np.clip((shrunk_by - SHRINK_SOME) / (SHRINK_FULL - SHRINK_SOME), 0.0, 1.0)
         n = 0
         while n < T:
             if hidden[n, i] == 0:
@@ -398,4 +438,16 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
                 fill = off[s:e] + (first - off[s:e, 0])[:, None, :]
             P[s:e, js] = P[s:e, c, None] + fill
             filled[s:e, js] = True
+        # where pushing a shrunk limb back out from the torso explains its first bone, that instead (as
+        # online, limb_step; its share against the limb's median over the recording's trusted frames)
+        usual = shrunk_by[good & np.isfinite(shrunk_by)]
+        if len(usual) == 0:
+            continue
+        middle = float(np.median(usual))
+        spread = 1.4826 * float(np.median(np.abs(usual - middle)))
+        for n in np.flatnonzero(hidden[:, i] == 2):
+            frame = Pn[n].copy()
+            if _push_out(i, carrier, limb_joint, parents, joint_offset, frame, ok[n], (1.0 - shrunk_by[n]) / (1.0 - middle),
+                         spread / (1.0 - middle), len(js), occl):
+                P[n, js] = frame[js]
     return filled
