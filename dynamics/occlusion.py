@@ -61,8 +61,9 @@ FREEZE_FRAMES = 3       # frames in a row a limb must stay so before it is taken
 MOVING = 0.002          # m per frame: the limb's running relative speed above which it was moving
 CARRIER_MOVING = 0.0003  # m per frame: the carrier moved at least this much at the onset of a freeze
 NOISE_TIME = 1.0        # s: the limb's noise level and speed forget over this
-SHRINK_MIN = 0.15       # the lowest share of the distal bones' length a shrink must reach
+SHRINK_MIN = 0.10       # the lowest share of the distal bones' length a shrink must reach
 SHRINK_SPREAD = 4.0     # running standard deviations of the shrink above its running mean, likewise
+SHRINK_LEARN = 2.0      # running standard deviations beyond which the shrink's moments learn no further
 SHRINK_RELEASE = 0.5    # the shrink is over below this share of the way from its running mean to the bar
 SHRINK_SOME = 0.2       # a shrink up to this leaves the first bone's measured direction trusted ...
 SHRINK_FULL = 0.5       # ... and one this large nothing of it: the prediction instead (linear between)
@@ -285,7 +286,11 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             # a trusted input: the statistics learn from it
             noise[i] = _ema(noise[i], rough, w_noise) if noise[i] > 0 else rough
             speed[i] = _ema(speed[i], disp, w_noise)
-            x = min(bar, max(2.0 * middle - bar, shrink))     # winsorised at the bar: a glitch cannot raise it
+            # winsorised at SHRINK_LEARN running standard deviations once judged (neither a glitch nor a
+            # slow drift that stays below the bar can teach the limb that it is that short), at the bar
+            # before (the spread must first be learnt)
+            edge = SHRINK_LEARN * spread if sh_w[i] >= SHRINK_KNOWN else bar - middle
+            x = min(middle + edge, max(middle - edge, shrink))
             sh_mean[i] += w_shrink * (x - sh_mean[i])
             sh_var[i] += w_shrink * (x * x - sh_var[i])
             sh_w[i] += w_shrink * (1.0 - sh_w[i])
