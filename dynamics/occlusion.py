@@ -70,6 +70,7 @@ SHRINK_FULL = 0.5       # ... and one this large nothing of it: the prediction i
 SHRINK_FRAMES = 2       # frames in a row a limb must stay shrunk (one frame of it is a glitch: point repair's)
 SHRINK_KNOWN = 0.2      # the shrink is judged once its running moments hold this weight (0.45 s of frames)
 SHRINK_TIME = 2.0       # s: the shrink's running mean and deviation forget over this
+SHRINK_FLOOR = 0.01     # a bone's length is never taken as known better than this share (breathing, refits)
 INFERRED_EASE = 0.75    # the onset bar times this when the sensor calls every joint of the limb inferred
 QUIET_FRAMES = 3        # frames after a release in which the limb's snap back is not held against
 VEL_WEIGHT = 0.5        # weight of the newest slope in the running velocity
@@ -99,55 +100,68 @@ def _ema(old, new, w):
 
 
 @njit(cache=True)
+def _share(k, lparent, joint_offset, P):
+    """The share by which the bone ending at joint k measures short of its calibrated length."""
+    p = lparent[k]
+    length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+    measured = np.sqrt((P[k, 0] - P[p, 0]) ** 2 + (P[k, 1] - P[p, 1]) ** 2 + (P[k, 2] - P[p, 2]) ** 2)
+    return 1.0 - measured / length if length > 0 else 0.0
+
+
+@njit(cache=True)
 def _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_var, sh_w):
-    """(shrink, bar, middle, spread) of limb i: the share its distal bones (those whose parent is in the limb)
-    measure short of their calibrated length (0 without data), the onset bar max(SHRINK_MIN, running mean
-    + SHRINK_SPREAD running standard deviations) and the running mean, the running moments corrected for
-    having started at zero (sh_w: the weight they hold)."""
+    """(shrink, bar, sigma) of limb i: by how much its distal bones (those whose parent is in the limb)
+    measure shorter than their recent lengths, as one share (0 without data), every bone's evidence
+    combined: each bone's share short of its calibrated length (_share) against its running mean,
+    weighted by its inverse running variance (a hand bone at 4 m is far noisier than a forearm); sigma
+    the standard deviation of that combination, the onset bar max(SHRINK_MIN, SHRINK_SPREAD sigma). The
+    running moments are corrected for having started at zero (sh_w: the weight they hold); a bone's
+    spread is never taken below SHRINK_FLOOR."""
     c = carrier[i]
-    measured = 0.0
-    length = 0.0
+    acc = 0.0
+    weight = 0.0
+    w = sh_w[i]
     for m in range(limb_joint.shape[1]):
         k = limb_joint[i, m]
         if k < 0:
             continue
-        p = lparent[k]
-        if not (ok[k] and ok[p]):
-            return 0.0, SHRINK_MIN, 0.0, 0.0
-        if p == c:
+        if not (ok[k] and ok[lparent[k]]):
+            return 0.0, SHRINK_MIN, 1.0
+        if lparent[k] == c or w <= 0:
             continue
-        length += np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
-        measured += np.sqrt((P[k, 0] - P[p, 0]) ** 2 + (P[k, 1] - P[p, 1]) ** 2 + (P[k, 2] - P[p, 2]) ** 2)
-    shrink = 1.0 - measured / length if length > 0 else 0.0
-    m = sh_mean[i] / sh_w[i] if sh_w[i] > 0 else 0.0
-    spread = np.sqrt(max(sh_var[i] / sh_w[i] - m * m, 0.0)) if sh_w[i] > 0 else 0.0
-    return shrink, max(SHRINK_MIN, m + SHRINK_SPREAD * spread), m, spread
+        mu = sh_mean[i, m] / w
+        var = max(sh_var[i, m] / w - mu * mu, SHRINK_FLOOR ** 2)
+        acc += (_share(k, lparent, joint_offset, P) - mu) / var
+        weight += 1.0 / var
+    if weight <= 0:
+        return 0.0, SHRINK_MIN, 1.0
+    sigma = 1.0 / np.sqrt(weight)
+    return acc / weight, max(SHRINK_MIN, SHRINK_SPREAD * sigma), sigma
 
 
 @njit(cache=True)
-def _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, scale, sigma, n, occl):
+def _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, scale, sigma, first, n, occl):
     """Limb i's input pushed back out from its torso joint (the middle of the spine for an arm: its
     carrier's grandparent; the pelvis for a leg: its carrier's parent) by 1 / scale, if that explains its
     first bone; whether it was. A limb the sensor pulls into the torso is pulled along the lines to the
     torso, every joint by one share: its bones shrink by that share and keep their directions, so the
-    share its distal bones measure of their recent length, scale (standard deviation sigma), gives where
-    the limb is. It is taken only where it puts the first bone (carrier to first joint, which the share
-    was not measured on) back to its length, within RADIAL_FIT of it plus RADIAL_SIGMAS times the error
-    the push amplifies (the first joint's distance from the torso joint times sigma / scale): an
-    independent check of the model."""
+    share its distal bones measure of their recent lengths, scale (standard deviation sigma), gives
+    where the limb is. It is taken only where it puts the first bone (carrier to first joint, which the
+    share was not measured on) back to its recent length (`first`), within RADIAL_FIT of it plus
+    RADIAL_SIGMAS times the error the push amplifies (the first joint's distance from the torso joint
+    times sigma / scale): an independent check of the model."""
     c = carrier[i]
     mc = lparent[lparent[c]] if i < 2 else lparent[c]
-    k = limb_joint[i, 0]
     if mc < 0 or not ok[mc] or scale < RADIAL_LEAST or n == 0:
         return False
-    length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+    k = limb_joint[i, 0]
     d = 0.0
     r = 0.0
     for j in range(3):
         x = (P[k, j] - P[mc, j]) / scale
         d += (P[mc, j] + x - P[c, j]) ** 2
         r += x * x
-    if abs(np.sqrt(d) - length) > RADIAL_FIT * length + RADIAL_SIGMAS * np.sqrt(r) * sigma / scale:
+    if abs(np.sqrt(d) - first) > RADIAL_FIT * first + RADIAL_SIGMAS * np.sqrt(r) * sigma / scale:
         return False
     for m in range(n):
         k = limb_joint[i, m]
@@ -192,11 +206,11 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
         for m in range(limb_joint.shape[1]):
             if limb_joint[i, m] >= 0:
                 n += 1
-        shrink, bar, middle, spread = _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_var, sh_w)
+        shrink, bar, sigma = _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_var, sh_w)
         # what was published last frame, if it was not this limb's own prediction, is its trusted state;
         # not while the limb is a candidate for a freeze or starts to shrink (that frame may be its first)
         h = (t - dt) - tlast[i]
-        settled = shrink <= middle + SHRINK_RELEASE * (bar - middle)
+        settled = shrink <= SHRINK_RELEASE * bar
         if dt > 0 and not was[i] and frozen_n[i] == 0 and settled and h > 0:
             w = 1.0 - np.exp(-h / mean_time)
             co = carrier[i ^ 1]                     # the other limb of the pair
@@ -267,7 +281,7 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
         shrunk = nprev[i] >= 2 and sh_w[i] >= SHRINK_KNOWN and shrink > bar
         shrunk_n[i] = shrunk_n[i] + 1 if shrunk else 0
         if on[i]:
-            still = frozen if kind[i] == 1 else shrink > middle + SHRINK_RELEASE * (bar - middle)
+            still = frozen if kind[i] == 1 else shrink > SHRINK_RELEASE * bar
             if not still or t - t0[i] > horizon:
                 latched[i] = still
                 on[i] = False
@@ -286,13 +300,18 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             # a trusted input: the statistics learn from it
             noise[i] = _ema(noise[i], rough, w_noise) if noise[i] > 0 else rough
             speed[i] = _ema(speed[i], disp, w_noise)
-            # winsorised at SHRINK_LEARN running standard deviations once judged (neither a glitch nor a
-            # slow drift that stays below the bar can teach the limb that it is that short), at the bar
-            # before (the spread must first be learnt)
-            edge = SHRINK_LEARN * spread if sh_w[i] >= SHRINK_KNOWN else bar - middle
-            x = min(middle + edge, max(middle - edge, shrink))
-            sh_mean[i] += w_shrink * (x - sh_mean[i])
-            sh_var[i] += w_shrink * (x * x - sh_var[i])
+            # each bone's share winsorised at SHRINK_LEARN of its running standard deviations once judged
+            # (neither a glitch nor a slow drift that stays below the bar can teach the limb that it is
+            # that short), at SHRINK_MIN before (the spread must first be learnt)
+            for m in range(n):
+                k = limb_joint[i, m]
+                mu = sh_mean[i, m] / sh_w[i] if sh_w[i] > 0 else 0.0
+                edge = SHRINK_MIN
+                if sh_w[i] >= SHRINK_KNOWN:
+                    edge = SHRINK_LEARN * np.sqrt(max(sh_var[i, m] / sh_w[i] - mu * mu, SHRINK_FLOOR ** 2))
+                x = min(mu + edge, max(mu - edge, _share(k, lparent, joint_offset, P)))
+                sh_mean[i, m] += w_shrink * (x - sh_mean[i, m])
+                sh_var[i, m] += w_shrink * (x * x - sh_var[i, m])
             sh_w[i] += w_shrink * (1.0 - sh_w[i])
         for m in range(n):
             k = limb_joint[i, m]
@@ -315,8 +334,11 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             # into the body shortens them, it need not turn them); its first bone is the prediction,
             # blended with the measured direction while the shrink is small
             trust = 1.0 if kind[i] == 1 else min(1.0, max(0.0, (shrink - SHRINK_SOME) / (SHRINK_FULL - SHRINK_SOME)))
-            if kind[i] == 2 and _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok,
-                                          (1.0 - shrink) / (1.0 - middle), spread / (1.0 - middle), n, occl):
+            k = limb_joint[i, 0]
+            first = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2) * \
+                (1.0 - (sh_mean[i, 0] / sh_w[i] if sh_w[i] > 0 else 0.0))     # its recent length
+            if kind[i] == 2 and _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, 1.0 - shrink, sigma,
+                                          first, n, occl):
                 n = 0                       # pushed back out: nothing left to predict
             for m in range(n):
                 k, ko = limb_joint[i, m], limb_joint[o, m]
@@ -374,7 +396,8 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
     prev, prev2, cprev, mean, vel, last = z3(), z3(), np.zeros((L, 3)), z3(), z3(), z3()
     cov, var_o, var_s, mean_o = z3(), z3(), z3(), z3()
     nprev, frozen_n, shrunk_n, kind, quiet = (np.zeros(L, np.int64) for _ in range(5))
-    noise, speed, sh_mean, sh_var, sh_w, t0, tlast = zl(), zl(), zl(), zl(), zl(), zl(), zl()
+    noise, speed, sh_w, t0, tlast = zl(), zl(), zl(), zl(), zl()
+    sh_mean, sh_var = np.zeros((L, LIMB_JOINTS)), np.zeros((L, LIMB_JOINTS))
     on, latched, was, seen = (np.zeros(L, np.bool_) for _ in range(4))
     occl, occl_quiet = np.zeros(J, np.bool_), np.zeros(J, np.bool_)
     hidden = np.zeros((T, L), np.int64)          # the kind of each limb's occlusion per frame (0: none)
@@ -444,15 +467,24 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
             P[s:e, js] = P[s:e, c, None] + fill
             filled[s:e, js] = True
         # where pushing a shrunk limb back out from the torso explains its first bone, that instead (as
-        # online, limb_step; its share against the limb's median over the recording's trusted frames)
-        usual = shrunk_by[good & np.isfinite(shrunk_by)]
-        if len(usual) == 0:
+        # online, limb_step: each bone's share against its median over the recording's trusted frames,
+        # weighted by its inverse squared robust spread, 1.4826 MAD)
+        chain = list(js)
+        share = np.stack([1.0 - np.linalg.norm(Pn[:, k] - Pn[:, parents[k]], axis=1) / np.linalg.norm(joint_offset[k])
+                          for k in chain], axis=1)
+        calm = good & np.isfinite(share).all(axis=1)
+        if not calm.any():
             continue
-        middle = float(np.median(usual))
-        spread = 1.4826 * float(np.median(np.abs(usual - middle)))
+        mu = np.median(share[calm], axis=0)
+        var = np.maximum(1.4826 * np.median(np.abs(share[calm] - mu), axis=0), SHRINK_FLOOR) ** 2
+        distal_m = np.array([parents[k] != c for k in chain])
+        weight = (1.0 / var)[distal_m]
+        dev = ((share[:, distal_m] - mu[distal_m]) * weight).sum(axis=1) / weight.sum()
+        sigma = 1.0 / np.sqrt(weight.sum())
+        first = np.linalg.norm(joint_offset[chain[0]]) * (1.0 - mu[0])
         for n in np.flatnonzero(hidden[:, i] == 2):
             frame = Pn[n].copy()
-            if _push_out(i, carrier, limb_joint, parents, joint_offset, frame, ok[n], (1.0 - shrunk_by[n]) / (1.0 - middle),
-                         spread / (1.0 - middle), len(js), occl):
+            if _push_out(i, carrier, limb_joint, parents, joint_offset, frame, ok[n], 1.0 - dev[n], sigma, first,
+                         len(js), occl):
                 P[n, js] = frame[js]
     return filled

@@ -19,6 +19,7 @@ ARM = [KINECT_V2.index(n) for n in ("ElbowRight", "WristRight", "HandRight", "Ha
 SCORED = ARM[:3]
 SHOULDER, SPINE_MID = KINECT_V2.index("ShoulderRight"), KINECT_V2.index("SpineMid")
 STARTS, LENGTH = (40, 65, 90), 30       # frames: three 1 s occlusions across the wave
+DRIFT, DRIFT_ONSET = 0.25, 6            # a drift toward the torso: its share and onset frames
 
 
 @pytest.fixture(scope="module")
@@ -34,9 +35,13 @@ def _inject(P, start, mode):
     span = slice(start, start + LENGTH)
     if mode == "freeze":       # the arm keeps its offset from the shoulder (benchmarks/corrupt.py)
         Q[span, ARM] = Q[span, SHOULDER, None] + (P[start - 1, ARM] - P[start - 1, SHOULDER])
-    else:                      # 70 % of the way to SpineMid within 3 frames
-        w = 0.7 * np.minimum(1.0, np.arange(1, LENGTH + 1) / 3.0)[:, None, None]
-        Q[span, ARM] = (1 - w) * P[span][:, ARM] + w * P[span, SPINE_MID, None]
+        return Q
+    if mode == "collapse":     # 70 % of the way to SpineMid within 3 frames
+        w = 0.7 * np.minimum(1.0, np.arange(1, LENGTH + 1) / 3.0)
+    else:                      # drift: 25 % of the way, a smoothstep onset over DRIFT_ONSET frames
+        x = np.minimum(1.0, np.arange(1, LENGTH + 1) / DRIFT_ONSET)
+        w = DRIFT * x * x * (3.0 - 2.0 * x)
+    Q[span, ARM] = (1 - w[:, None, None]) * P[span][:, ARM] + w[:, None, None] * P[span, SPINE_MID, None]
     return Q
 
 
