@@ -61,7 +61,10 @@ FREEZE_FRAMES = 3       # frames in a row a limb must stay so before it is taken
 MOVING = 0.002          # m per frame: the limb's running relative speed above which it was moving
 CARRIER_MOVING = 0.0003  # m per frame: the carrier moved at least this much at the onset of a freeze
 NOISE_TIME = 1.0        # s: the limb's noise level and speed forget over this
-SHRINK_MIN = 0.10       # the lowest share of the distal bones' length a shrink must reach
+SHRINK_MIN = 0.10       # the lowest share of the distal bones' length a shrink must reach where pushing the
+                        # limb back out from the torso explains its first bone (_push_out) ...
+SHRINK_ALONE = 0.15     # ... and where it does not (a sensor refitting its skeleton changes bone lengths by
+                        # a tenth: the forearms of the real KERAAL take vary by 3 cm of 23)
 SHRINK_SPREAD = 4.0     # running standard deviations of the shrink above its running mean, likewise
 SHRINK_LEARN = 2.0      # running standard deviations beyond which the shrink's moments learn no further
 SHRINK_RELEASE = 0.5    # the shrink is over below this share of the way from its running mean to the bar
@@ -70,7 +73,7 @@ SHRINK_FULL = 0.5       # ... and one this large nothing of it: the prediction i
 SHRINK_FRAMES = 2       # frames in a row a limb must stay shrunk (one frame of it is a glitch: point repair's)
 SHRINK_KNOWN = 0.2      # the shrink is judged once its running moments hold this weight (0.45 s of frames)
 SHRINK_TIME = 2.0       # s: the shrink's running mean and deviation forget over this
-SHRINK_FLOOR = 0.01     # a bone's length is never taken as known better than this share (breathing, refits)
+LENGTH_FLOOR = 0.01     # m: a bone's length is never taken as known better than this (two joints' jitter)
 INFERRED_EASE = 0.75    # the onset bar times this when the sensor calls every joint of the limb inferred
 QUIET_FRAMES = 3        # frames after a release in which the limb's snap back is not held against
 VEL_WEIGHT = 0.5        # weight of the newest slope in the running velocity
@@ -116,7 +119,7 @@ def _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_va
     weighted by its inverse running variance (a hand bone at 4 m is far noisier than a forearm); sigma
     the standard deviation of that combination, the onset bar max(SHRINK_MIN, SHRINK_SPREAD sigma). The
     running moments are corrected for having started at zero (sh_w: the weight they hold); a bone's
-    spread is never taken below SHRINK_FLOOR."""
+    length is never taken as known better than LENGTH_FLOOR."""
     c = carrier[i]
     acc = 0.0
     weight = 0.0
@@ -130,7 +133,8 @@ def _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_va
         if lparent[k] == c or w <= 0:
             continue
         mu = sh_mean[i, m] / w
-        var = max(sh_var[i, m] / w - mu * mu, SHRINK_FLOOR ** 2)
+        length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+        var = max(sh_var[i, m] / w - mu * mu, (LENGTH_FLOOR / length) ** 2)
         acc += (_share(k, lparent, joint_offset, P) - mu) / var
         weight += 1.0 / var
     if weight <= 0:
@@ -140,7 +144,7 @@ def _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_va
 
 
 @njit(cache=True)
-def _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, scale, sigma, first, n, occl):
+def _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, scale, sigma, first, n, occl, apply):
     """Limb i's input pushed back out from its torso joint (the middle of the spine for an arm: its
     carrier's grandparent; the pelvis for a leg: its carrier's parent) by 1 / scale, if that explains its
     first bone; whether it was. A limb the sensor pulls into the torso is pulled along the lines to the
@@ -149,7 +153,7 @@ def _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, scale, sigma
     where the limb is. It is taken only where it puts the first bone (carrier to first joint, which the
     share was not measured on) back to its recent length (`first`), within RADIAL_FIT of it plus
     RADIAL_SIGMAS times the error the push amplifies (the first joint's distance from the torso joint
-    times sigma / scale): an independent check of the model."""
+    times sigma / scale): an independent check of the model. Only checked unless `apply`."""
     c = carrier[i]
     mc = lparent[lparent[c]] if i < 2 else lparent[c]
     if mc < 0 or not ok[mc] or scale < RADIAL_LEAST or n == 0:
@@ -163,6 +167,8 @@ def _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, scale, sigma
         r += x * x
     if abs(np.sqrt(d) - first) > RADIAL_FIT * first + RADIAL_SIGMAS * np.sqrt(r) * sigma / scale:
         return False
+    if not apply:
+        return True
     for m in range(n):
         k = limb_joint[i, m]
         occl[k] = True
@@ -278,7 +284,13 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             frozen_n[i] = 0
         elif frozen_n[i] > 0 or (speed[i] > MOVING and cmove > CARRIER_MOVING):
             frozen_n[i] += 1        # a candidate: it was moving, and its carrier still moves
+        k = limb_joint[i, 0]
+        first = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2) * \
+            (1.0 - (sh_mean[i, 0] / sh_w[i] if sh_w[i] > 0 else 0.0))         # the first bone's recent length
         shrunk = nprev[i] >= 2 and sh_w[i] >= SHRINK_KNOWN and shrink > bar
+        if shrunk and shrink <= SHRINK_ALONE and not _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok,
+                                                               1.0 - shrink, sigma, first, n, occl, False):
+            shrunk = False
         shrunk_n[i] = shrunk_n[i] + 1 if shrunk else 0
         if on[i]:
             still = frozen if kind[i] == 1 else shrink > SHRINK_RELEASE * bar
@@ -308,7 +320,7 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
                 mu = sh_mean[i, m] / sh_w[i] if sh_w[i] > 0 else 0.0
                 edge = SHRINK_MIN
                 if sh_w[i] >= SHRINK_KNOWN:
-                    edge = SHRINK_LEARN * np.sqrt(max(sh_var[i, m] / sh_w[i] - mu * mu, SHRINK_FLOOR ** 2))
+                    edge = SHRINK_LEARN * np.sqrt(max(sh_var[i, m] / sh_w[i] - mu * mu, 0.0))
                 x = min(mu + edge, max(mu - edge, _share(k, lparent, joint_offset, P)))
                 sh_mean[i, m] += w_shrink * (x - sh_mean[i, m])
                 sh_var[i, m] += w_shrink * (x * x - sh_var[i, m])
@@ -334,11 +346,8 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             # into the body shortens them, it need not turn them); its first bone is the prediction,
             # blended with the measured direction while the shrink is small
             trust = 1.0 if kind[i] == 1 else min(1.0, max(0.0, (shrink - SHRINK_SOME) / (SHRINK_FULL - SHRINK_SOME)))
-            k = limb_joint[i, 0]
-            first = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2) * \
-                (1.0 - (sh_mean[i, 0] / sh_w[i] if sh_w[i] > 0 else 0.0))     # its recent length
             if kind[i] == 2 and _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, 1.0 - shrink, sigma,
-                                          first, n, occl):
+                                          first, n, occl, True):
                 n = 0                       # pushed back out: nothing left to predict
             for m in range(n):
                 k, ko = limb_joint[i, m], limb_joint[o, m]
@@ -476,7 +485,8 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
         if not calm.any():
             continue
         mu = np.median(share[calm], axis=0)
-        var = np.maximum(1.4826 * np.median(np.abs(share[calm] - mu), axis=0), SHRINK_FLOOR) ** 2
+        var = np.maximum(1.4826 * np.median(np.abs(share[calm] - mu), axis=0),
+                         LENGTH_FLOOR / np.linalg.norm(joint_offset[chain], axis=1)) ** 2
         distal_m = np.array([parents[k] != c for k in chain])
         weight = (1.0 / var)[distal_m]
         dev = ((share[:, distal_m] - mu[distal_m]) * weight).sum(axis=1) / weight.sum()
@@ -485,6 +495,6 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
         for n in np.flatnonzero(hidden[:, i] == 2):
             frame = Pn[n].copy()
             if _push_out(i, carrier, limb_joint, parents, joint_offset, frame, ok[n], 1.0 - dev[n], sigma, first,
-                         len(js), occl):
+                         len(js), occl, True):
                 P[n, js] = frame[js]
     return filled
