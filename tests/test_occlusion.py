@@ -1,7 +1,7 @@
-"""Occluded limbs (dynamics.occlusion) on a real Kinect v2 recording: an arm frozen on its shoulder or
-collapsed into the torso, injected as benchmarks/corrupt.py does, is detected and predicted closer to
-what the sensor really saw than holding it (the raw frozen arm) or letting it collapse; a recording
-without occlusions is left alone; a freeze's release is immediate."""
+"""Occluded limbs (dynamics.occlusion) on a real Kinect v2 recording: an arm frozen on its shoulder,
+collapsed into the torso or drifting toward it, injected as benchmarks/corrupt.py does, is detected and
+predicted closer to what the sensor really saw than holding it (the raw frozen arm) or letting it
+collapse or drift; a recording without occlusions is left alone; a freeze's release is immediate."""
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +73,8 @@ def _errors(wave, mode, method):
 def test_collapsed_arm_is_predicted_far_closer_than_measured(wave, method):
     raw, out, flagged = _errors(wave, "collapse", method)
     assert flagged.min() > 0.9, flagged
-    assert out < 0.75 * raw, f"{method}: collapsed arm {out:.0f} mm vs raw {raw:.0f} mm"
+    # pushed back out from SpineMid by the share its bones shrank (the forward prediction alone: 0.68 / 0.51)
+    assert out < 0.3 * raw, f"{method}: collapsed arm {out:.0f} mm vs raw {raw:.0f} mm"
 
 
 @pytest.mark.parametrize("method", ["online", "offline"])
@@ -82,6 +83,21 @@ def test_frozen_arm_is_predicted_closer_than_holding_it(wave, method):
     # a freeze is taken after FREEZE_FRAMES frames of it: the first frames are right as held
     assert flagged.min() > 0.8, flagged
     assert out < 0.97 * raw, f"{method}: frozen arm {out:.0f} mm vs holding it {raw:.0f} mm"
+
+
+@pytest.mark.parametrize("method,share", [("online", 0.7), ("offline", 0.4)])
+def test_drifting_arm_is_caught_early_and_pushed_back_out(wave, method, share):
+    """An arm sliding 25 % of the way to SpineMid with a 6-frame smooth onset (benchmarks/corrupt.py's
+    drift toward the torso): flagged by the time the onset is over, and published far closer to what
+    the sensor saw than the drifted arm (the shrink of its bones gives the share to push it back out)."""
+    t, P, S, bid = wave
+    raw, out, flagged = _errors(wave, "drift", method)
+    for start in STARTS:
+        _, _, cause = _run(t, _inject(P, start, "drift"), S, bid, method)
+        hit = ((cause[start:start + LENGTH][:, SCORED] & CAUSE_OCCLUDED) > 0).any(axis=1)
+        assert hit[:DRIFT_ONSET + 1].any(), f"{method}: drift at frame {start} not flagged within its onset"
+    assert flagged.min() > 0.6, flagged
+    assert out < share * raw, f"{method}: drifting arm {out:.0f} mm vs raw {raw:.0f} mm"
 
 
 def test_no_occlusion_no_prediction_and_release_at_once(wave):
