@@ -11,13 +11,17 @@ judged on its own evidence, one frame at a time, causally:
   always has) for FREEZE_FRAMES frames in a row, after the limb was moving and while the carrier moves.
   Zero relative motion is what a held measurement looks like; a real limb, even one held still, jitters
   (a frozen limb's first frames are still right as held, so waiting for them costs little);
-- shrunk: the limb's bones below its first joint (forearm and hand; shin and foot) measure together a
-  share of their calibrated length short by more than max(SHRINK_MIN, its running mean + SHRINK_SPREAD
-  running standard deviations) for SHRINK_FRAMES frames in a row. The sensor calling every joint of the
-  limb INFERRED is weak evidence only: it lowers that bar by INFERRED_EASE.
+- shrunk: the limb's bones below its first joint (forearm and hand; shin and foot) measure shorter than
+  their recent lengths by one share, every bone's evidence combined (each bone's share against its own
+  running mean, weighted by its inverse running variance, so that a noisy hand bone does not drown the
+  forearm), by more than max(SHRINK_MIN, SHRINK_SPREAD standard deviations of that combination) for
+  SHRINK_FRAMES frames in a row; a shrink below SHRINK_ALONE counts only where pushing the limb back
+  out (below) explains its first bone too. The running moments learn from trusted frames, winsorised at
+  SHRINK_LEARN standard deviations, so that a slow drift below the bar cannot teach the limb that it is
+  that short. The sensor calling every joint of the limb INFERRED is weak evidence only: it lowers the
+  bar by INFERRED_EASE.
 The evidence ends, and with it the repair, the frame the measurement is plausible again (the limb moves
-relative to its carrier again; the shrink is back below SHRINK_RELEASE of the way from its running mean
-to the bar) or at the horizon,
+relative to its carrier again; the shrink is back below SHRINK_RELEASE of the bar) or at the horizon,
 after which the limb is followed as measured until its evidence has cleared once. For QUIET_FRAMES after a
 release the limb's snap back is not held against it by the point repair.
 
@@ -35,15 +39,24 @@ var_s)) and bounded by PARTNER_BOUND of this limb's own standard deviations: ant
 negative gain, symmetric motion a positive one, unrelated limbs none. On the sweep's tune clips, with
 perfect detection, the first line beat holding the limb by 14-22 % over occlusions of 0.2-2 s (a damped
 coast and a full regression on the other limbs did worse than holding: noise, and over-fitting), the
-partner term by 10 % more. A shrunk limb's bones below its first joint keep their measured directions (a
-limb pulled toward the body shortens them, it need not turn them): only its first bone is predicted,
-blended with its measured direction while the shrink is small (SHRINK_SOME .. SHRINK_FULL). The predicted
-positions replace the limb's input; inverse kinematics then puts them on the body's fixed bone lengths.
+partner term by 10 % more.
+
+A shrunk limb is first pushed back out (_push_out): a sensor that loses a limb against the torso pulls its
+joints along their lines to the torso (the middle of the spine for an arm, the pelvis for a leg), all
+by one share, so its bones shrink by that share and keep their directions; dividing each joint's offset
+from the torso joint by the measured share puts the limb back. That is taken only where it puts the
+first bone (carrier to first joint, which the share was not measured on) back to its recent length
+within RADIAL_FIT plus RADIAL_SIGMAS times the error the push amplifies: an independent check of the
+model, which a shrink of another kind fails. Where it fails, the limb's bones below its first joint keep
+their measured directions and only its first bone is predicted, blended with its measured direction
+while the shrink is small (SHRINK_SOME .. SHRINK_FULL). The predicted positions replace the limb's input;
+inverse kinematics then puts them on the body's fixed bone lengths.
 
 Offline (`fill_occlusions`) the same evidence finds the occluded runs, and each is filled from both sides:
 the prediction forward from the last trusted frame before it and backward from the first one after it
 (the running moments as weighted sums over the trusted frames on that side), weighted linearly by
-nearness.
+nearness; a shrunk frame is pushed back out where that fits, its bones' shares judged against their
+medians over the recording's trusted frames.
 """
 import numpy as np
 from numba import njit
@@ -65,9 +78,9 @@ SHRINK_MIN = 0.10       # the lowest share of the distal bones' length a shrink 
                         # limb back out from the torso explains its first bone (_push_out) ...
 SHRINK_ALONE = 0.15     # ... and where it does not (a sensor refitting its skeleton changes bone lengths by
                         # a tenth: the forearms of the real KERAAL take vary by 3 cm of 23)
-SHRINK_SPREAD = 4.0     # running standard deviations of the shrink above its running mean, likewise
+SHRINK_SPREAD = 4.0     # standard deviations of the combined shrink the bar is at least
 SHRINK_LEARN = 2.0      # running standard deviations beyond which the shrink's moments learn no further
-SHRINK_RELEASE = 0.5    # the shrink is over below this share of the way from its running mean to the bar
+SHRINK_RELEASE = 0.5    # the shrink is over below this share of the bar
 SHRINK_SOME = 0.2       # a shrink up to this leaves the first bone's measured direction trusted ...
 SHRINK_FULL = 0.5       # ... and one this large nothing of it: the prediction instead (linear between)
 SHRINK_FRAMES = 2       # frames in a row a limb must stay shrunk (one frame of it is a glitch: point repair's)
