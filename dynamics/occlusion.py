@@ -89,6 +89,7 @@ SHRINK_TIME = 2.0       # s: the shrink's running mean and deviation forget over
 LENGTH_FLOOR = 0.01     # m: a bone's length is never taken as known better than this (two joints' jitter)
 INFERRED_EASE = 0.75    # the onset bar times this when the sensor calls every joint of the limb inferred
 QUIET_FRAMES = 3        # frames after a release in which the limb's snap back is not held against
+OCCL_PREDICTED, OCCL_PUSHED = 1, 2     # what limb_step marks an occluded joint with (occl)
 VEL_WEIGHT = 0.5        # weight of the newest slope in the running velocity
 PARTNER_BOUND = 3.0     # the other limb's say is bounded by this many of this limb's standard deviations
 RADIAL_FIT = 0.1        # share of the first bone's length within which pushing a shrunk limb back out fits it,
@@ -184,7 +185,9 @@ def _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, scale, sigma
         return True
     for m in range(n):
         k = limb_joint[i, m]
-        occl[k] = True
+        # published as pushed while that amplifies the sensor's noise less than 1 / (1 - SHRINK_FULL) times;
+        # beyond, the model's pose fitted to it (inverse kinematics smooths what the push amplified)
+        occl[k] = OCCL_PUSHED if scale >= 1.0 - SHRINK_FULL else OCCL_PREDICTED
         for j in range(3):
             P[k, j] = P[mc, j] + (P[k, j] - P[mc, j]) / scale
     return True
@@ -215,7 +218,7 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
     plus its predicted offsets. Marks the limb's joints in occl (predicted now) and occl_quiet (just
     released: a snap back is the measurement returning)."""
     for k in range(occl.shape[0]):
-        occl[k] = False
+        occl[k] = 0
         occl_quiet[k] = False
     w_noise = 1.0 - np.exp(-dt / NOISE_TIME) if dt > 0 else 0.0
     w_shrink = 1.0 - np.exp(-dt / SHRINK_TIME) if dt > 0 else 0.0
@@ -364,7 +367,7 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
                 n = 0                       # pushed back out: nothing left to predict
             for m in range(n):
                 k, ko = limb_joint[i, m], limb_joint[o, m]
-                occl[k] = True
+                occl[k] = OCCL_PREDICTED
                 if kind[i] == 2 and lparent[k] != c:
                     continue
                 for j in range(3):
@@ -421,7 +424,7 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
     noise, speed, sh_w, t0, tlast = zl(), zl(), zl(), zl(), zl()
     sh_mean, sh_var = np.zeros((L, LIMB_JOINTS)), np.zeros((L, LIMB_JOINTS))
     on, latched, was, seen = (np.zeros(L, np.bool_) for _ in range(4))
-    occl, occl_quiet = np.zeros(J, np.bool_), np.zeros(J, np.bool_)
+    occl, occl_quiet = np.zeros(J, np.uint8), np.zeros(J, np.bool_)
     hidden = np.zeros((T, L), np.int64)          # the kind of each limb's occlusion per frame (0: none)
     Pn = np.where(ok[..., None], P, 0.0)
     parents = np.array(layout.parents, np.int64)

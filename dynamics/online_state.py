@@ -156,7 +156,7 @@ FIELDS = (
     Field("occ_var_o", (4, 3, 3), F8, STATE, "running variance of the other limb's offset"),
     Field("occ_var_s", (4, 3, 3), F8, STATE, "running variance of its own"),
     Field("occ_mean_o", (4, 3, 3), F8, STATE, "running mean of the other limb's offset"),
-    Field("occl", ("J",), B1, SCRATCH, "in an occluded limb this frame"),
+    Field("occl", ("J",), U1, SCRATCH, "in an occluded limb this frame: 1 predicted, 2 pushed back out"),
     Field("occl_quiet", ("J",), B1, SCRATCH, "in a limb just released"),
     # the repair state machine and its simulation
     Field("mode", ("J",), I8, STATE, "FOLLOW / SIM / BLEND per joint"),

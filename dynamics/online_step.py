@@ -26,7 +26,7 @@ from .ik import ik_frame
 from .jumps import RETURN, bone_fit, jump_step
 from .kernels import _joint_placement, _joint_positions, _root_placement, _world_placements, aba_hybrid, rnea
 from .numba_cache import CALLEE_ONLY, configure
-from .occlusion import limb_step
+from .occlusion import OCCL_PUSHED, limb_step
 from .orientation import orient_pose
 from .rotations import quat_to_rot
 from .swaps import swap_step
@@ -291,7 +291,7 @@ def detect(s, judged):
         flag[k] = False
         stretched[k] = False
         s.pointed[k] = False
-        s.subst[k] = s.jumped[k]
+        s.subst[k] = s.jumped[k] or s.occl[k] == OCCL_PUSHED     # measurements put back, published as such
     for n in range(nbones):
         k = bone_joint[n]
         m1, m2 = _bone_v(n)
