@@ -300,10 +300,12 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             frozen_n[i] = 0
         elif frozen_n[i] > 0 or (speed[i] > MOVING and cmove > CARRIER_MOVING):
             frozen_n[i] += 1        # a candidate: it was moving, and its carrier still moves
-        k = limb_joint[i, 0]
-        first = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2) * \
-            (1.0 - (sh_mean[i, 0] / sh_w[i] if sh_w[i] > 0 else 0.0))         # the first bone's recent length
         shrunk = nprev[i] >= 2 and sh_w[i] >= SHRINK_KNOWN and shrink > bar
+        first = 0.0                 # the first bone's recent length, where it is needed
+        if (shrunk or on[i]) and sh_w[i] > 0:
+            k = limb_joint[i, 0]
+            first = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2) * \
+                (1.0 - sh_mean[i, 0] / sh_w[i])
         if shrunk and shrink <= SHRINK_ALONE and not _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok,
                                                                1.0 - shrink, sigma, first, n, occl, False):
             shrunk = False
@@ -334,10 +336,12 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             for m in range(n):
                 k = limb_joint[i, m]
                 mu = sh_mean[i, m] / sh_w[i] if sh_w[i] > 0 else 0.0
-                edge = SHRINK_MIN
+                x = _share(k, lparent, joint_offset, P)
+                edge2 = SHRINK_MIN ** 2
                 if sh_w[i] >= SHRINK_KNOWN:
-                    edge = SHRINK_LEARN * np.sqrt(max(sh_var[i, m] / sh_w[i] - mu * mu, 0.0))
-                x = min(mu + edge, max(mu - edge, _share(k, lparent, joint_offset, P)))
+                    edge2 = SHRINK_LEARN ** 2 * max(sh_var[i, m] / sh_w[i] - mu * mu, 0.0)
+                if (x - mu) ** 2 > edge2:   # (a square root only where it is clipped)
+                    x = mu + np.sqrt(edge2) if x > mu else mu - np.sqrt(edge2)
                 sh_mean[i, m] += w_shrink * (x - sh_mean[i, m])
                 sh_var[i, m] += w_shrink * (x * x - sh_var[i, m])
             sh_w[i] += w_shrink * (1.0 - sh_w[i])
