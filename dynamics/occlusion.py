@@ -11,13 +11,17 @@ judged on its own evidence, one frame at a time, causally:
   always has) for FREEZE_FRAMES frames in a row, after the limb was moving and while the carrier moves.
   Zero relative motion is what a held measurement looks like; a real limb, even one held still, jitters
   (a frozen limb's first frames are still right as held, so waiting for them costs little);
-- shrunk: the limb's bones below its first joint (forearm and hand; shin and foot) measure together a
-  share of their calibrated length short by more than max(SHRINK_MIN, its running mean + SHRINK_SPREAD
-  running standard deviations) for SHRINK_FRAMES frames in a row. The sensor calling every joint of the
-  limb INFERRED is weak evidence only: it lowers that bar by INFERRED_EASE.
+- shrunk: the limb's bones below its first joint (forearm and hand; shin and foot) measure shorter than
+  their recent lengths by one share, every bone's evidence combined (each bone's share against its own
+  running mean, weighted by its inverse running variance, so that a noisy hand bone does not drown the
+  forearm), by more than max(SHRINK_MIN, SHRINK_SPREAD standard deviations of that combination) for
+  SHRINK_FRAMES frames in a row; a shrink below SHRINK_ALONE counts only where pushing the limb back
+  out (below) explains its first bone too. The running moments learn from trusted frames, winsorised at
+  SHRINK_LEARN standard deviations, so that a slow drift below the bar cannot teach the limb that it is
+  that short. The sensor calling every joint of the limb INFERRED is weak evidence only: it lowers the
+  bar by INFERRED_EASE.
 The evidence ends, and with it the repair, the frame the measurement is plausible again (the limb moves
-relative to its carrier again; the shrink is back below SHRINK_RELEASE of the way from its running mean
-to the bar) or at the horizon,
+relative to its carrier again; the shrink is back below SHRINK_RELEASE of the bar) or at the horizon,
 after which the limb is followed as measured until its evidence has cleared once. For QUIET_FRAMES after a
 release the limb's snap back is not held against it by the point repair.
 
@@ -35,15 +39,24 @@ var_s)) and bounded by PARTNER_BOUND of this limb's own standard deviations: ant
 negative gain, symmetric motion a positive one, unrelated limbs none. On the sweep's tune clips, with
 perfect detection, the first line beat holding the limb by 14-22 % over occlusions of 0.2-2 s (a damped
 coast and a full regression on the other limbs did worse than holding: noise, and over-fitting), the
-partner term by 10 % more. A shrunk limb's bones below its first joint keep their measured directions (a
-limb pulled toward the body shortens them, it need not turn them): only its first bone is predicted,
-blended with its measured direction while the shrink is small (SHRINK_SOME .. SHRINK_FULL). The predicted
-positions replace the limb's input; inverse kinematics then puts them on the body's fixed bone lengths.
+partner term by 10 % more.
+
+A shrunk limb is first pushed back out (_push_out): a sensor that loses a limb against the torso pulls its
+joints along their lines to the torso (the middle of the spine for an arm, the pelvis for a leg), all
+by one share, so its bones shrink by that share and keep their directions; dividing each joint's offset
+from the torso joint by the measured share puts the limb back. That is taken only where it puts the
+first bone (carrier to first joint, which the share was not measured on) back to its recent length
+within RADIAL_FIT plus RADIAL_SIGMAS times the error the push amplifies: an independent check of the
+model, which a shrink of another kind fails. Where it fails, the limb's bones below its first joint keep
+their measured directions and only its first bone is predicted, blended with its measured direction
+while the shrink is small (SHRINK_SOME .. SHRINK_FULL). The predicted positions replace the limb's input;
+inverse kinematics then puts them on the body's fixed bone lengths.
 
 Offline (`fill_occlusions`) the same evidence finds the occluded runs, and each is filled from both sides:
 the prediction forward from the last trusted frame before it and backward from the first one after it
 (the running moments as weighted sums over the trusted frames on that side), weighted linearly by
-nearness.
+nearness; a shrunk frame is pushed back out where that fits, its bones' shares judged against their
+medians over the recording's trusted frames.
 """
 import numpy as np
 from numba import njit
@@ -61,18 +74,27 @@ FREEZE_FRAMES = 3       # frames in a row a limb must stay so before it is taken
 MOVING = 0.002          # m per frame: the limb's running relative speed above which it was moving
 CARRIER_MOVING = 0.0003  # m per frame: the carrier moved at least this much at the onset of a freeze
 NOISE_TIME = 1.0        # s: the limb's noise level and speed forget over this
-SHRINK_MIN = 0.15       # the lowest share of the distal bones' length a shrink must reach
-SHRINK_SPREAD = 4.0     # running standard deviations of the shrink above its running mean, likewise
-SHRINK_RELEASE = 0.5    # the shrink is over below this share of the way from its running mean to the bar
+SHRINK_MIN = 0.10       # the lowest share of the distal bones' length a shrink must reach where pushing the
+                        # limb back out from the torso explains its first bone (_push_out) ...
+SHRINK_ALONE = 0.15     # ... and where it does not (a sensor refitting its skeleton changes bone lengths by
+                        # a tenth: the forearms of the real KERAAL take vary by 3 cm of 23)
+SHRINK_SPREAD = 4.0     # standard deviations of the combined shrink the bar is at least
+SHRINK_LEARN = 2.0      # running standard deviations beyond which the shrink's moments learn no further
+SHRINK_RELEASE = 0.5    # the shrink is over below this share of the bar
 SHRINK_SOME = 0.2       # a shrink up to this leaves the first bone's measured direction trusted ...
 SHRINK_FULL = 0.5       # ... and one this large nothing of it: the prediction instead (linear between)
 SHRINK_FRAMES = 2       # frames in a row a limb must stay shrunk (one frame of it is a glitch: point repair's)
 SHRINK_KNOWN = 0.2      # the shrink is judged once its running moments hold this weight (0.45 s of frames)
 SHRINK_TIME = 2.0       # s: the shrink's running mean and deviation forget over this
+LENGTH_FLOOR = 0.01     # m: a bone's length is never taken as known better than this (two joints' jitter)
 INFERRED_EASE = 0.75    # the onset bar times this when the sensor calls every joint of the limb inferred
 QUIET_FRAMES = 3        # frames after a release in which the limb's snap back is not held against
+OCCL_PREDICTED, OCCL_PUSHED = 1, 2     # what limb_step marks an occluded joint with (occl)
 VEL_WEIGHT = 0.5        # weight of the newest slope in the running velocity
 PARTNER_BOUND = 3.0     # the other limb's say is bounded by this many of this limb's standard deviations
+RADIAL_FIT = 0.1        # share of the first bone's length within which pushing a shrunk limb back out fits it,
+RADIAL_SIGMAS = 3.0     # ... plus this many standard deviations of the error the push amplifies
+RADIAL_LEAST = 0.1      # the least measured share of the distal bones' length that is pushed back out
 
 
 def limb_plan(layout):
@@ -95,29 +117,80 @@ def _ema(old, new, w):
 
 
 @njit(cache=True)
+def _share(k, lparent, joint_offset, P):
+    """The share by which the bone ending at joint k measures short of its calibrated length."""
+    p = lparent[k]
+    length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+    measured = np.sqrt((P[k, 0] - P[p, 0]) ** 2 + (P[k, 1] - P[p, 1]) ** 2 + (P[k, 2] - P[p, 2]) ** 2)
+    return 1.0 - measured / length if length > 0 else 0.0
+
+
+@njit(cache=True)
 def _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_var, sh_w):
-    """(shrink, bar, middle) of limb i: the share its distal bones (those whose parent is in the limb)
-    measure short of their calibrated length (0 without data), the onset bar max(SHRINK_MIN, running mean
-    + SHRINK_SPREAD running standard deviations) and the running mean, the running moments corrected for
-    having started at zero (sh_w: the weight they hold)."""
+    """(shrink, bar, sigma) of limb i: by how much its distal bones (those whose parent is in the limb)
+    measure shorter than their recent lengths, as one share (0 without data), every bone's evidence
+    combined: each bone's share short of its calibrated length (_share) against its running mean,
+    weighted by its inverse running variance (a hand bone at 4 m is far noisier than a forearm); sigma
+    the standard deviation of that combination, the onset bar max(SHRINK_MIN, SHRINK_SPREAD sigma). The
+    running moments are corrected for having started at zero (sh_w: the weight they hold); a bone's
+    length is never taken as known better than LENGTH_FLOOR."""
     c = carrier[i]
-    measured = 0.0
-    length = 0.0
+    acc = 0.0
+    weight = 0.0
+    w = sh_w[i]
     for m in range(limb_joint.shape[1]):
         k = limb_joint[i, m]
         if k < 0:
             continue
-        p = lparent[k]
-        if not (ok[k] and ok[p]):
-            return 0.0, SHRINK_MIN, 0.0
-        if p == c:
+        if not (ok[k] and ok[lparent[k]]):
+            return 0.0, SHRINK_MIN, 1.0
+        if lparent[k] == c or w <= 0:
             continue
-        length += np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
-        measured += np.sqrt((P[k, 0] - P[p, 0]) ** 2 + (P[k, 1] - P[p, 1]) ** 2 + (P[k, 2] - P[p, 2]) ** 2)
-    shrink = 1.0 - measured / length if length > 0 else 0.0
-    m = sh_mean[i] / sh_w[i] if sh_w[i] > 0 else 0.0
-    spread = np.sqrt(max(sh_var[i] / sh_w[i] - m * m, 0.0)) if sh_w[i] > 0 else 0.0
-    return shrink, max(SHRINK_MIN, m + SHRINK_SPREAD * spread), m
+        mu = sh_mean[i, m] / w
+        length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+        var = max(sh_var[i, m] / w - mu * mu, (LENGTH_FLOOR / length) ** 2)
+        acc += (_share(k, lparent, joint_offset, P) - mu) / var
+        weight += 1.0 / var
+    if weight <= 0:
+        return 0.0, SHRINK_MIN, 1.0
+    sigma = 1.0 / np.sqrt(weight)
+    return acc / weight, max(SHRINK_MIN, SHRINK_SPREAD * sigma), sigma
+
+
+@njit(cache=True)
+def _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, scale, sigma, first, n, occl, apply):
+    """Limb i's input pushed back out from its torso joint (the middle of the spine for an arm: its
+    carrier's grandparent; the pelvis for a leg: its carrier's parent) by 1 / scale, if that explains its
+    first bone; whether it was. A limb the sensor pulls into the torso is pulled along the lines to the
+    torso, every joint by one share: its bones shrink by that share and keep their directions, so the
+    share its distal bones measure of their recent lengths, scale (standard deviation sigma), gives
+    where the limb is. It is taken only where it puts the first bone (carrier to first joint, which the
+    share was not measured on) back to its recent length (`first`), within RADIAL_FIT of it plus
+    RADIAL_SIGMAS times the error the push amplifies (the first joint's distance from the torso joint
+    times sigma / scale): an independent check of the model. Only checked unless `apply`."""
+    c = carrier[i]
+    mc = lparent[lparent[c]] if i < 2 else lparent[c]
+    if mc < 0 or not ok[mc] or scale < RADIAL_LEAST or n == 0:
+        return False
+    k = limb_joint[i, 0]
+    d = 0.0
+    r = 0.0
+    for j in range(3):
+        x = (P[k, j] - P[mc, j]) / scale
+        d += (P[mc, j] + x - P[c, j]) ** 2
+        r += x * x
+    if abs(np.sqrt(d) - first) > RADIAL_FIT * first + RADIAL_SIGMAS * np.sqrt(r) * sigma / scale:
+        return False
+    if not apply:
+        return True
+    for m in range(n):
+        k = limb_joint[i, m]
+        # published as pushed while that amplifies the sensor's noise less than 1 / (1 - SHRINK_FULL) times;
+        # beyond, the model's pose fitted to it (inverse kinematics smooths what the push amplified)
+        occl[k] = OCCL_PUSHED if scale >= 1.0 - SHRINK_FULL else OCCL_PREDICTED
+        for j in range(3):
+            P[k, j] = P[mc, j] + (P[k, j] - P[mc, j]) / scale
+    return True
 
 
 @njit(cache=True)
@@ -145,7 +218,7 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
     plus its predicted offsets. Marks the limb's joints in occl (predicted now) and occl_quiet (just
     released: a snap back is the measurement returning)."""
     for k in range(occl.shape[0]):
-        occl[k] = False
+        occl[k] = 0
         occl_quiet[k] = False
     w_noise = 1.0 - np.exp(-dt / NOISE_TIME) if dt > 0 else 0.0
     w_shrink = 1.0 - np.exp(-dt / SHRINK_TIME) if dt > 0 else 0.0
@@ -155,11 +228,11 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
         for m in range(limb_joint.shape[1]):
             if limb_joint[i, m] >= 0:
                 n += 1
-        shrink, bar, middle = _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_var, sh_w)
+        shrink, bar, sigma = _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_var, sh_w)
         # what was published last frame, if it was not this limb's own prediction, is its trusted state;
         # not while the limb is a candidate for a freeze or starts to shrink (that frame may be its first)
         h = (t - dt) - tlast[i]
-        settled = shrink <= middle + SHRINK_RELEASE * (bar - middle)
+        settled = shrink <= SHRINK_RELEASE * bar
         if dt > 0 and not was[i] and frozen_n[i] == 0 and settled and h > 0:
             w = 1.0 - np.exp(-h / mean_time)
             co = carrier[i ^ 1]                     # the other limb of the pair
@@ -228,9 +301,17 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
         elif frozen_n[i] > 0 or (speed[i] > MOVING and cmove > CARRIER_MOVING):
             frozen_n[i] += 1        # a candidate: it was moving, and its carrier still moves
         shrunk = nprev[i] >= 2 and sh_w[i] >= SHRINK_KNOWN and shrink > bar
+        first = 0.0                 # the first bone's recent length, where it is needed
+        if (shrunk or on[i]) and sh_w[i] > 0:
+            k = limb_joint[i, 0]
+            first = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2) * \
+                (1.0 - sh_mean[i, 0] / sh_w[i])
+        if shrunk and shrink <= SHRINK_ALONE and not _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok,
+                                                               1.0 - shrink, sigma, first, n, occl, False):
+            shrunk = False
         shrunk_n[i] = shrunk_n[i] + 1 if shrunk else 0
         if on[i]:
-            still = frozen if kind[i] == 1 else shrink > middle + SHRINK_RELEASE * (bar - middle)
+            still = frozen if kind[i] == 1 else shrink > SHRINK_RELEASE * bar
             if not still or t - t0[i] > horizon:
                 latched[i] = still
                 on[i] = False
@@ -249,9 +330,20 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             # a trusted input: the statistics learn from it
             noise[i] = _ema(noise[i], rough, w_noise) if noise[i] > 0 else rough
             speed[i] = _ema(speed[i], disp, w_noise)
-            x = min(bar, max(2.0 * middle - bar, shrink))     # winsorised at the bar: a glitch cannot raise it
-            sh_mean[i] += w_shrink * (x - sh_mean[i])
-            sh_var[i] += w_shrink * (x * x - sh_var[i])
+            # each bone's share winsorised at SHRINK_LEARN of its running standard deviations once judged
+            # (neither a glitch nor a slow drift that stays below the bar can teach the limb that it is
+            # that short), at SHRINK_MIN before (the spread must first be learnt)
+            for m in range(n):
+                k = limb_joint[i, m]
+                mu = sh_mean[i, m] / sh_w[i] if sh_w[i] > 0 else 0.0
+                x = _share(k, lparent, joint_offset, P)
+                edge2 = SHRINK_MIN ** 2
+                if sh_w[i] >= SHRINK_KNOWN:
+                    edge2 = SHRINK_LEARN ** 2 * max(sh_var[i, m] / sh_w[i] - mu * mu, 0.0)
+                if (x - mu) ** 2 > edge2:   # (a square root only where it is clipped)
+                    x = mu + np.sqrt(edge2) if x > mu else mu - np.sqrt(edge2)
+                sh_mean[i, m] += w_shrink * (x - sh_mean[i, m])
+                sh_var[i, m] += w_shrink * (x * x - sh_var[i, m])
             sh_w[i] += w_shrink * (1.0 - sh_w[i])
         for m in range(n):
             k = limb_joint[i, m]
@@ -274,9 +366,12 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             # into the body shortens them, it need not turn them); its first bone is the prediction,
             # blended with the measured direction while the shrink is small
             trust = 1.0 if kind[i] == 1 else min(1.0, max(0.0, (shrink - SHRINK_SOME) / (SHRINK_FULL - SHRINK_SOME)))
+            if kind[i] == 2 and _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, 1.0 - shrink, sigma,
+                                          first, n, occl, True):
+                n = 0                       # pushed back out: nothing left to predict
             for m in range(n):
                 k, ko = limb_joint[i, m], limb_joint[o, m]
-                occl[k] = True
+                occl[k] = OCCL_PREDICTED
                 if kind[i] == 2 and lparent[k] != c:
                     continue
                 for j in range(3):
@@ -330,9 +425,10 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
     prev, prev2, cprev, mean, vel, last = z3(), z3(), np.zeros((L, 3)), z3(), z3(), z3()
     cov, var_o, var_s, mean_o = z3(), z3(), z3(), z3()
     nprev, frozen_n, shrunk_n, kind, quiet = (np.zeros(L, np.int64) for _ in range(5))
-    noise, speed, sh_mean, sh_var, sh_w, t0, tlast = zl(), zl(), zl(), zl(), zl(), zl(), zl()
+    noise, speed, sh_w, t0, tlast = zl(), zl(), zl(), zl(), zl()
+    sh_mean, sh_var = np.zeros((L, LIMB_JOINTS)), np.zeros((L, LIMB_JOINTS))
     on, latched, was, seen = (np.zeros(L, np.bool_) for _ in range(4))
-    occl, occl_quiet = np.zeros(J, np.bool_), np.zeros(J, np.bool_)
+    occl, occl_quiet = np.zeros(J, np.uint8), np.zeros(J, np.bool_)
     hidden = np.zeros((T, L), np.int64)          # the kind of each limb's occlusion per frame (0: none)
     Pn = np.where(ok[..., None], P, 0.0)
     parents = np.array(layout.parents, np.int64)
@@ -358,7 +454,8 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
         distal = [k for k in js if parents[k] != c]
         length = sum(np.linalg.norm(joint_offset[k]) for k in distal)
         measured = sum(np.linalg.norm(P[:, k] - P[:, parents[k]], axis=1) for k in distal)
-        trust = np.clip((1.0 - measured / length - SHRINK_SOME) / (SHRINK_FULL - SHRINK_SOME), 0.0, 1.0)
+        shrunk_by = 1.0 - measured / length
+        trust = np.clip((shrunk_by - SHRINK_SOME) / (SHRINK_FULL - SHRINK_SOME), 0.0, 1.0)
         n = 0
         while n < T:
             if hidden[n, i] == 0:
@@ -398,4 +495,26 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
                 fill = off[s:e] + (first - off[s:e, 0])[:, None, :]
             P[s:e, js] = P[s:e, c, None] + fill
             filled[s:e, js] = True
+        # where pushing a shrunk limb back out from the torso explains its first bone, that instead (as
+        # online, limb_step: each bone's share against its median over the recording's trusted frames,
+        # weighted by its inverse squared robust spread, 1.4826 MAD)
+        chain = list(js)
+        share = np.stack([1.0 - np.linalg.norm(Pn[:, k] - Pn[:, parents[k]], axis=1) / np.linalg.norm(joint_offset[k])
+                          for k in chain], axis=1)
+        calm = good & np.isfinite(share).all(axis=1)
+        if not calm.any():
+            continue
+        mu = np.median(share[calm], axis=0)
+        var = np.maximum(1.4826 * np.median(np.abs(share[calm] - mu), axis=0),
+                         LENGTH_FLOOR / np.linalg.norm(joint_offset[chain], axis=1)) ** 2
+        distal_m = np.array([parents[k] != c for k in chain])
+        weight = (1.0 / var)[distal_m]
+        dev = ((share[:, distal_m] - mu[distal_m]) * weight).sum(axis=1) / weight.sum()
+        sigma = 1.0 / np.sqrt(weight.sum())
+        first = np.linalg.norm(joint_offset[chain[0]]) * (1.0 - mu[0])
+        for n in np.flatnonzero(hidden[:, i] == 2):
+            frame = Pn[n].copy()
+            if _push_out(i, carrier, limb_joint, parents, joint_offset, frame, ok[n], 1.0 - dev[n], sigma, first,
+                         len(js), occl, True):
+                P[n, js] = frame[js]
     return filled
