@@ -426,6 +426,8 @@ def point_repair(s):
     pointed, ok, held, subst, jumped, judged, e = s.pointed, s.ok, s.held, s.subst, s.jumped, s.jump_judged, \
         s.jump_e
     J = ok.shape[0]
+    n_hist = s.counters[0]
+    history = n_hist > 1    # a frame before this one to hold a bone's angles from (none after a (re)start)
     any_pointed = False
     for k in range(J):
         if pointed[k]:
@@ -446,16 +448,17 @@ def point_repair(s):
                     subst[k] = True
                 elif s.stretched[k] and s.lengthened[k] or not (s.stretched[k] or _child_stretched(s, k)):
                     pointed[k] = False
-                else:
+                elif history:
                     ok[k] = False
-            elif s.stretched[k] and s.lengthened[k]:
+                else:
+                    pointed[k] = False  # nothing earlier to hold it from (the rest pose is no estimate)
+            elif s.stretched[k] and s.lengthened[k] or not history:
                 pointed[k] = False      # no history to repair it from: a lengthened bone is taken
             else:
                 ok[k] = False
     if not any_pointed:
         return False
-    n_hist = s.counters[0]
-    q_prev = s.hist_q[n_hist - 2] if n_hist > 1 else s.q_out
+    q_prev = s.hist_q[n_hist - 2] if history else s.q_out
     bone_joint, bone_parent, joint_offset, P, jp, stretch = s.bone_joint, s.bone_parent, s.joint_offset, s.P, s.jp, \
         s.cfg[C_STRETCH]
     for _ in range(J):
