@@ -61,6 +61,7 @@ SHORT = 0.15          # m: shorter bones weigh as this in a joint's interpolatio
 RETURN = 0.02         # m: a departure that brings the joint's bones this much nearer their lengths came back
 PLATEAU = 0.5         # a repeated blame must hold its departure within this share of the last one
 MAX_NEIGHBOURS = 4
+MIN_CALIBRATION = 5    # calibration frames before one is judged: three departures behind it
 
 
 def jump_plan(layout, lengths):
@@ -90,6 +91,102 @@ def jump_plan(layout, lengths):
             w[k, i] = inv[i] / inv.sum()
             nlen[k, i] = L
     return nbr, w, nlen
+
+
+def initial_state(P, T, nbr, nbw):
+    """The jump test's state after a body's calibration frames P (n, J, 3; NaN where missing) at times T
+    (n,), so that the first frame after them is judged (a person who just stepped in is protected from
+    the first judged frame, not two frames later) by the body's own noise (a far or noisy body's feet
+    depart from their neighbours' motion by centimetres every frame: a near body's scale would flag
+    them): (hist (2, J, 3), hist_t (2,), have (J,), scale2 (J,)) as jump_step keeps them. Each joint's
+    scale is the median of its departures' per-axis size over the calibration frames (as jump_step
+    learns it, from the measurement: a median is not moved by a spike among them), S_PRIOR where fewer
+    than three were measured."""
+    P = np.asarray(P, dtype=np.float64)
+    n, J = P.shape[0], P.shape[1]
+    ok = np.isfinite(P).all(axis=2)
+    hist = np.zeros((2, J, 3))
+    hist_t = np.zeros(2)
+    have = np.zeros(J, np.int64)
+    scale2 = np.full(J, S_PRIOR * S_PRIOR)
+    if n >= 1:
+        hist_t[1] = T[-1]
+        hist[1][ok[-1]] = P[-1][ok[-1]]
+        have[ok[-1]] = 1
+    if n >= 2:
+        hist_t[0] = T[-2]
+        both = ok[-1] & ok[-2]
+        hist[0][both] = P[-2][both]
+        have[both] = 2
+    if n < 3:
+        return hist, hist_t, have, scale2
+    h0, h1 = np.diff(T)[:-1], np.diff(T)[1:]
+    ratio = np.where(h0 > 0, h1 / np.where(h0 > 0, h0, 1.0), 0.0)
+    rho = P[2:] - (P[1:-1] + ratio[:, None, None] * (P[1:-1] - P[:-2]))      # (n-2, J, 3), NaN where missing
+    for k in range(J):
+        if nbr[k, 0] < 0:
+            continue
+        e = rho[:, k].copy()
+        for i in range(nbr.shape[1]):
+            if nbr[k, i] >= 0:
+                e -= nbw[k, i] * rho[:, nbr[k, i]]
+        seen = np.isfinite(e).all(axis=1)
+        if seen.sum() < 3:
+            continue
+        e, Pk = e[seen], P[2:, k][seen]
+        depth = np.linalg.norm(Pk, axis=1)
+        ray = Pk / np.maximum(depth, 1e-9)[:, None]
+        z = np.clip(depth, Z_MIN, Z_MAX) / Z_REF
+        ax = (e * ray).sum(axis=1)
+        lat = np.maximum((e * e).sum(axis=1) - ax * ax, 0.0)
+        u = np.sqrt((ax * ax / z ** 4 + lat / z ** 2) / 3.0)
+        scale2[k] = max(float(np.median(u)) / MEDIAN, S_MIN) ** 2
+    return hist, hist_t, have, scale2
+
+
+class CalibrationJumps:
+    """The jump test over a body's calibration frames, before its model exists (online, frame by frame):
+    each frame with at least three judged-before departures behind it (MIN_CALIBRATION frames) is judged
+    by `jump_step` itself, the plan from the bone lengths measured so far (median) and the state from the
+    accepted frames so far (initial_state: the noise scale is theirs). A joint that jumped is put back
+    where its neighbours' motion takes it, in the frame published and in the frame calibration measures
+    the bones on (a spike in the first frames neither reaches the game nor the body's lengths)."""
+
+    def __init__(self, layout, alpha, floor, frames):
+        J = layout.n_joints
+        self.layout, self.alpha, self.floor, self.frames = layout, float(alpha), float(floor), float(frames)
+        self.run = np.zeros(J, np.int64)         # kept between frames and handed to the kernel (jump_step)
+        self.e_last = np.zeros((J, 3))
+        self._scratch = (np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 2)), np.zeros(J),
+                         np.zeros(J), np.zeros(J, np.bool_))
+        self.jumped = np.zeros(J, np.bool_)
+
+    def judge(self, P_before, T_before, P, ok, t):
+        """Whether any joint of P (J, 3; NaN where not ok) at time t jumped against the accepted frames
+        P_before (n, J, 3) at T_before (n,); P is rewritten there, self.jumped marks them."""
+        from .model import measured_bone_lengths
+        self.jumped[:] = False
+        if len(P_before) < MIN_CALIBRATION:
+            self.run[:] = 0
+            return False
+        nbr, w, nlen = (_read_only(a) for a in jump_plan(self.layout, measured_bone_lengths(
+            self.layout, P_before, min_frames=3)))
+        hist, hist_t, have, scale2 = initial_state(P_before, T_before, nbr, w)
+        X = np.where(ok[:, None], P, 0.0)
+        rho, e, ray, thr, r2, gain, judged = self._scratch
+        any_jump = jump_step(X, np.ascontiguousarray(ok), float(t), nbr, w, nlen, hist, hist_t, have, scale2,
+                             self.run, self.e_last, rho, e, ray, thr, r2, gain, judged, self.jumped, self.alpha,
+                             self.floor, self.frames)
+        P[ok] = X[ok]
+        return any_jump
+
+
+def _read_only(a):
+    """A read-only view: the online kernel's plan arrays are read-only, so jump_step is called with the
+    one type it is compiled for (dynamics.warm)."""
+    v = np.ascontiguousarray(a).view()
+    v.flags.writeable = False
+    return v
 
 
 @njit(cache=True, inline="always")

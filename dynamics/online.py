@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .frames import (CAUSE_MISSING, HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, TRACKED, VALID, Body, CorrectedBody,
-                     CorrectedFrame, Frame, Recording)
+from .frames import (CAUSE_ACCEL, CAUSE_MISSING, HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, REPAIRED, TRACKED, VALID,
+                     Body, CorrectedBody, CorrectedFrame, Frame, Recording)
 
 from . import gravity as grav
 from . import kernels
@@ -19,7 +19,7 @@ from .detector import depth, subtree_mask
 from .extremities import extremity_plan, initial_spread
 from .occlusion import limb_plan
 from .ik import plan
-from .jumps import S_PRIOR, jump_plan
+from .jumps import CalibrationJumps, initial_state, jump_plan
 from .layouts import Layout, get_layout
 from .model import Data, body_model, measured_bone_lengths
 from .online_state import BodyKernel, allocate
@@ -107,6 +107,8 @@ class BodyState:
         self.layout, self.id, self.settings = layout, body_id, settings
         self.calib_P: list[np.ndarray] = []
         self.calib_S: list[np.ndarray] = []
+        self.calib_t: list[float] = []
+        self.calib_jumps = CalibrationJumps(layout, settings.jump_alpha, settings.jump_floor, settings.jump_frames)
         self.last_seen = -np.inf
         self.last_good = np.zeros((layout.n_joints, 3))   # hold-last for joints missing while calibrating
         J = layout.n_joints
@@ -144,6 +146,7 @@ class BodyState:
         ext_joint, ext_anchor, ext_hand, ext_length = extremity_plan(model, lengths)
         orientation = self.orientation
         jump_nbr, jump_w, jump_len = jump_plan(lay, model.bone_length)
+        jump_hist, jump_t, jump_have, jump_scale = initial_state(P, np.array(self.calib_t), jump_nbr, jump_w)
         limb_carrier, limb_joint = limb_plan(lay)
         sizes = dict(J=J, nq=model.nq, nv=model.nv, nb=model.nb, bones=len(p.bone_joint), pelvis=len(p.pelvis),
                      pairs=len(swap_pairs), ext=len(ext_joint), window=WINDOW_CAPACITY, cfg=K.N_CFG,
@@ -157,7 +160,8 @@ class BodyState:
             limb_joint=limb_joint, ext_joint=ext_joint,
             ext_anchor=ext_anchor, ext_hand=ext_hand, ext_length=ext_length, orient_order=orientation.order,
             orient_ref=orientation.ref, orient=orientation.out, orient32=self.out[6], jump_nbr=jump_nbr,
-            jump_w=jump_w, jump_len=jump_len, jump_scale=np.full(J, S_PRIOR ** 2), len_ref=np.linalg.norm(model.joint_offset, axis=1),
+            jump_w=jump_w, jump_len=jump_len, jump_hist=jump_hist, jump_t=jump_t, jump_have=jump_have,
+            jump_scale=jump_scale, jump_run=self.calib_jumps.run, jump_e_last=self.calib_jumps.e_last, len_ref=np.linalg.norm(model.joint_offset, axis=1),
             len_spread=self._length_spread(P), ext_spread=initial_spread(P, ext_joint, ext_anchor),
             cfg=s.vector(),
             g=np.asarray(gravity, dtype=np.float64), floor=self._floors(model, Data(model)), q_sim=model.neutral(),
@@ -201,17 +205,22 @@ class BodyState:
         floors[J + lay.root] = self.settings.accel_floor / 3.0
         return floors
 
-    def _passthrough(self, P: np.ndarray, S: np.ndarray) -> np.ndarray:
-        """While calibrating: the measurement, with missing joints held where they were last seen. Returns
-        the usable joints."""
+    def _passthrough(self, P: np.ndarray, S: np.ndarray, jumped: np.ndarray | None, X: np.ndarray) -> np.ndarray:
+        """While calibrating: the measurement P, with missing joints held where they were last seen and
+        joints that jumped (`jumped`, None: none) put back where X has them. Returns the usable joints."""
         good = usable(P, S)
-        self.last_good[good] = P[good]
         joints, raw, state, torque, _, cause, _ = self.out
-        joints[:] = self.last_good
         raw[:] = P
+        if jumped is not None:
+            P = np.where(jumped[:, None], X, P)
+        self.last_good[good] = P[good]
+        joints[:] = self.last_good
         state[:] = np.where(good, np.where(S == INFERRED, INFERRED_VALID, VALID), HELD)
         torque[:] = 0.0
         cause[:] = np.where(good, 0, CAUSE_MISSING)
+        if jumped is not None:
+            state[jumped] = REPAIRED
+            cause[jumped] = CAUSE_ACCEL
         return good
 
     def step(self, t: float, body: Body, sensor_gravity: np.ndarray | None = None
@@ -229,12 +238,18 @@ class BodyState:
             self._run(self.kernel, P, S, float(t))
         elif self.kernel is None:
             good = usable(P, S)
+            jumped, X = None, None
             if good.any():
-                self.calib_P.append(np.where(good[:, None], P, np.nan))
+                X = np.where(good[:, None], P, np.nan)
+                if self.calib_P and self.calib_jumps.judge(np.stack(self.calib_P), np.array(self.calib_t), X, good,
+                                                           t):
+                    jumped = self.calib_jumps.jumped     # put back where its neighbours' motion takes it
+                self.calib_P.append(X)
                 self.calib_S.append(np.where(good, S, NOT_TRACKED).astype(np.uint8))
+                self.calib_t.append(float(t))
             if len(self.calib_P) >= self.settings.calibration:
                 self._build(sensor_gravity)
-            self.out[6][:] = self.orientation.measured(P, self._passthrough(P, S), self.last_good)
+            self.out[6][:] = self.orientation.measured(P, self._passthrough(P, S, jumped, X), self.last_good)
         else:
             self._run = _entry_point(self.kernel)
             self.out[2][:] = 0       # the kernel's own states and causes start at zero, not at what
