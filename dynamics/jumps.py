@@ -55,8 +55,10 @@ S_PRIOR = 0.006        # m: per-axis noise scale at Z_REF before any frame is se
 S_MIN = 0.001          # m: the scale never learns below this
 STEP = 0.05            # per frame: the running median's step (log scale): x1.6 or /1.6 in ten frames
 MEDIAN = 0.888         # the median of a Gaussian residual's per-axis RMS over three axes, in scales
+MEDIAN_1D = 0.6745     # ... and of its size along one axis
 MOTION = 1.0          # share of the joint's relative speed (per frame) its relative motion may change by in a frame
-LEAF = 1.5            # a joint on one bone (head, hands, feet) must depart this many times its threshold
+LEAF = 1.5            # a joint on one bone (head, hands, feet) must depart across it this many times its threshold
+RADIAL = 4.0          # ... and along it this many noise scales (a Gaussian's two-sided tail there: 6e-5)
 SHORT = 0.15          # m: shorter bones weigh as this in a joint's interpolation
 RETURN = 0.02         # m: a departure that brings the joint's bones this much nearer their lengths came back
 PLATEAU = 0.5         # a repeated blame must hold its departure within this share of the last one
@@ -98,17 +100,17 @@ def initial_state(P, T, nbr, nbw):
     (n,), so that the first frame after them is judged (a person who just stepped in is protected from
     the first judged frame, not two frames later) by the body's own noise (a far or noisy body's feet
     depart from their neighbours' motion by centimetres every frame: a near body's scale would flag
-    them): (hist (2, J, 3), hist_t (2,), have (J,), scale2 (J,)) as jump_step keeps them. Each joint's
+    them): (hist (2, J, 3), hist_t (2,), have (J,), scale2 (J, 2)) as jump_step keeps them. Each joint's
     scale is the median of its departures' per-axis size over the calibration frames (as jump_step
-    learns it, from the measurement: a median is not moved by a spike among them), S_PRIOR where fewer
-    than three were measured."""
+    learns it, from the measurement: a median is not moved by a spike among them), and a joint on one
+    bone's the median of its departures along the bone, S_PRIOR where fewer than three were measured."""
     P = np.asarray(P, dtype=np.float64)
     n, J = P.shape[0], P.shape[1]
     ok = np.isfinite(P).all(axis=2)
     hist = np.zeros((2, J, 3))
     hist_t = np.zeros(2)
     have = np.zeros(J, np.int64)
-    scale2 = np.full(J, S_PRIOR * S_PRIOR)
+    scale2 = np.full((J, 2), S_PRIOR * S_PRIOR)
     if n >= 1:
         hist_t[1] = T[-1]
         hist[1][ok[-1]] = P[-1][ok[-1]]
@@ -140,7 +142,22 @@ def initial_state(P, T, nbr, nbw):
         ax = (e * ray).sum(axis=1)
         lat = np.maximum((e * e).sum(axis=1) - ax * ax, 0.0)
         u = np.sqrt((ax * ax / z ** 4 + lat / z ** 2) / 3.0)
-        scale2[k] = max(float(np.median(u)) / MEDIAN, S_MIN) ** 2
+        scale2[k, 0] = max(float(np.median(u)) / MEDIAN, S_MIN) ** 2
+        if nbr[k, 1] < 0:
+            # along the bone at the frame before (as _radial), beyond the centripetal pull of its turn
+            p = nbr[k, 0]
+            b = (P[1:-1, k] - P[1:-1, p])[seen]
+            length = np.maximum(np.linalg.norm(b, axis=1), 1e-6)
+            bh = b / length[:, None]
+            d = b - (P[:-2, k] - P[:-2, p])[seen]
+            along = (d * bh).sum(axis=1)
+            turn2 = np.maximum((d * d).sum(axis=1) - along ** 2, 0.0) * ratio[seen] ** 2
+            cos2 = (bh * ray).sum(axis=1) ** 2
+            radial = (e * bh).sum(axis=1) + turn2 / length
+            u = np.abs(radial) / np.sqrt(cos2 * z ** 4 + (1.0 - cos2) * z ** 2)
+            good = np.isfinite(u)
+            if good.sum() >= 3:
+                scale2[k, 1] = max(float(np.median(u[good])) / MEDIAN_1D, S_MIN) ** 2
     return hist, hist_t, have, scale2
 
 
@@ -197,6 +214,41 @@ def _r2(v0, v1, v2, a0, a1, a2, t_ax, t_lat):
     return ax * ax / (t_ax * t_ax) + lat / (t_lat * t_lat)
 
 
+@njit(cache=True, inline="always")
+def _radial(hist, k, p, e0, e1, e2, a0, a1, a2, ratio):
+    """(along, proj, depth factor, b0, b1, b2) of joint k on one bone from its parent p: the part of its
+    departure e along the bone (b, at the last frame) beyond the centripetal pull of the bone's turn over
+    the last frame (inward, |its change across itself|^2 / length), e's projection on b, and the noise's
+    depth factor along b (the ray a: axial (z/Z_REF)^2, lateral z/Z_REF, without z). A zero bone: b = 0."""
+    b0, b1, b2 = hist[1, k, 0] - hist[1, p, 0], hist[1, k, 1] - hist[1, p, 1], hist[1, k, 2] - hist[1, p, 2]
+    length = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    if length <= 1e-6:
+        return 0.0, 0.0, 1.0, 0.0, 0.0, 0.0
+    b0, b1, b2 = b0 / length, b1 / length, b2 / length
+    d0 = b0 * length - (hist[0, k, 0] - hist[0, p, 0])
+    d1 = b1 * length - (hist[0, k, 1] - hist[0, p, 1])
+    d2 = b2 * length - (hist[0, k, 2] - hist[0, p, 2])
+    along = d0 * b0 + d1 * b1 + d2 * b2
+    turn2 = max(d0 * d0 + d1 * d1 + d2 * d2 - along * along, 0.0) * ratio * ratio
+    proj = e0 * b0 + e1 * b1 + e2 * b2
+    cos2 = (b0 * a0 + b1 * a1 + b2 * a2) ** 2
+    return proj + turn2 / length, proj, cos2, b0, b1, b2
+
+
+@njit(cache=True, inline="always")
+def _leaf_r2(hist, k, p, e0, e1, e2, a0, a1, a2, t_ax, t_lat, rscale2, z, ratio, floor):
+    """The departure e of a joint on one bone (head, hand, foot; p its parent) against its thresholds
+    t_ax, t_lat along and across the ray a. A rigid segment turning about its parent changes its bone's
+    direction, not its length: the departure across the bone is the segment's angular acceleration
+    (real motion's heavy tail: judged at LEAF times the thresholds); the part along it, beyond the
+    centripetal pull of the turn, is the sensor's noise along the bone or a jump: judged at RADIAL times
+    its own running noise scale rscale2 (no motion allowance)."""
+    radial, proj, cos2, b0, b1, b2 = _radial(hist, k, p, e0, e1, e2, a0, a1, a2, ratio)
+    across = _r2(e0 - proj * b0, e1 - proj * b1, e2 - proj * b2, a0, a1, a2, t_ax, t_lat) / (LEAF * LEAF)
+    t_r = max(RADIAL * np.sqrt(rscale2 * (cos2 * z ** 4 + (1.0 - cos2) * z * z)), floor)
+    return across + (radial / t_r) ** 2
+
+
 @njit(cache=True)
 def bone_fit(P, ok, k, e, nbr, nlen):
     """(measured, repaired): the summed departures from their calibrated lengths of joint k's bones to its
@@ -220,7 +272,7 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
     """One frame. P (J, 3) the measurement (legs un-swapped), ok (J,) its usable joints; P is rewritten
     where a joint jumped (jumped (J,) set there). State kept between frames: hist (2, J, 3) the accepted
     positions of the last two frames at hist_t (2,), have (J,) frames of history per joint (0-2), scale2
-    (J,) the running per-axis noise scale squared at Z_REF, run (J,) frames in a row blamed, e_last (J, 3)
+    (J, 2) the running per-axis noise scale squared at Z_REF (and, of a joint on one bone, along it), run (J,) frames in a row blamed, e_last (J, 3)
     the departure at the last blamed frame. Scratch: rho,
     e (J, 3), ray (J, 3), thr (J, 2), r2, gain (J,), judged (J,). Returns whether any joint jumped."""
     J = P.shape[0]
@@ -264,17 +316,20 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
         for j in range(3):
             ray[k, j] = P[k, j] / z if z > 0 else (1.0 if j == 2 else 0.0)
         z = min(Z_MAX, max(Z_MIN, z)) / Z_REF
-        s2 = alpha * alpha * scale2[k]
+        s2 = alpha * alpha * scale2[k, 0]
         thr[k, 0] = max(np.sqrt(s2 * z ** 4 + m2), floor)
         thr[k, 1] = max(np.sqrt(s2 * z * z + m2), floor)
         r2[k] = _r2(e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], thr[k, 0], thr[k, 1])
+        if nbr[k, 1] < 0:
+            r2[k] = _leaf_r2(hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2],
+                             thr[k, 0], thr[k, 1], scale2[k, 1], z, ratio, floor)
         judged[k] = True
     # evidence over the neighbourhood: what taking k out explains (its own residual, and its share of its
     # judged neighbours' residuals, which it enters with their weight for it)
     any_jump = False
     for k in range(J):
         gain[k] = -1.0
-        if not judged[k] or r2[k] <= (1.0 if nbr[k, 1] >= 0 else LEAF * LEAF):
+        if not judged[k] or r2[k] <= 1.0:
             continue
         g = r2[k]
         for i in range(nbr.shape[1]):
@@ -335,8 +390,14 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
             continue
         z = min(Z_MAX, max(Z_MIN, np.sqrt(P[k, 0] ** 2 + P[k, 1] ** 2 + P[k, 2] ** 2))) / Z_REF
         u = np.sqrt(_r2(e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], z * z, z) / 3.0)
-        scale = np.sqrt(scale2[k]) * np.exp(STEP if u > MEDIAN * np.sqrt(scale2[k]) else -STEP)
-        scale2[k] = max(scale, S_MIN) ** 2
+        scale = np.sqrt(scale2[k, 0]) * np.exp(STEP if u > MEDIAN * np.sqrt(scale2[k, 0]) else -STEP)
+        scale2[k, 0] = max(scale, S_MIN) ** 2
+        if nbr[k, 1] < 0:       # a joint on one bone: the noise along its bone too
+            radial, proj, cos2, b0, b1, b2 = _radial(hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2], ray[k, 0],
+                                                     ray[k, 1], ray[k, 2], ratio)
+            u = abs(radial) / np.sqrt(cos2 * z ** 4 + (1.0 - cos2) * z * z)
+            scale = np.sqrt(scale2[k, 1]) * np.exp(STEP if u > MEDIAN_1D * np.sqrt(scale2[k, 1]) else -STEP)
+            scale2[k, 1] = max(scale, S_MIN) ** 2
     for k in range(J):
         if jumped[k]:
             for j in range(3):
@@ -366,7 +427,7 @@ def jumps_recording(P, OK, T, nbr, nbw, nlen, alpha, floor, frames, JUMPED, DEPA
     hist = np.zeros((2, J, 3))
     hist_t = np.zeros(2)
     have = np.zeros(J, np.int64)
-    scale2 = np.full(J, S_PRIOR * S_PRIOR)
+    scale2 = np.full((J, 2), S_PRIOR * S_PRIOR)
     run = np.zeros(J, np.int64)
     e_last = np.zeros((J, 3))
     rho, e, ray = np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3))

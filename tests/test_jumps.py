@@ -20,7 +20,7 @@ MODELLED = np.flatnonzero(KINECT_V2.modelled)
 SLACK, CALM = 2, 3          # frames: as benchmarks/scoring.py counts event recall and calm frames
 
 
-def _spiked_walk(seed=0):
+def _spiked_walk(seed=0, joints=None):
     if not CLIP_01_01.exists():
         pytest.skip(f"{CLIP_01_01} not present")
     rec = read_recording(CLIP_01_01)
@@ -29,8 +29,9 @@ def _spiked_walk(seed=0):
     rng = np.random.default_rng(seed)
     P = truth + rng.normal(0.0, 0.003, truth.shape)
     events = []
-    for n, start in enumerate(range(20, len(P) - 10, 12)):
-        k = SPIKED[n % len(SPIKED)]
+    joints = SPIKED if joints is None else joints
+    for n, start in enumerate(range(20, len(P) - 10, 12) if joints else ()):
+        k = joints[n % len(joints)]
         length = int(rng.integers(1, 4))
         d = rng.normal(size=3)
         size = rng.uniform(0.05, 0.15)
@@ -59,3 +60,69 @@ def test_small_spikes_on_spine_knees_and_ankles_are_caught_and_calm_frames_left_
     # 0.46, 0.36 % and 0 %); the issue's 0.95 is not reached on this clip's jumps and landings
     assert np.mean(hits) >= 0.75, [e for e, h in zip(events, hits) if not h]
     assert false_flags <= 0.01, false_flags
+
+
+EXTREMITIES = [KINECT_V2.index(n) for n in ("AnkleLeft", "AnkleRight", "FootLeft", "FootRight", "HandLeft",
+                                            "HandRight", "ElbowLeft", "ElbowRight")]
+
+
+def _recall_and_calm_flags(rec, events, mode):
+    out = (Pipeline(OnlineSettings(), rec.layout).run(rec) if mode == "online"
+           else correct_recording(rec, Settings())[0])
+    flagged = np.stack([f.bodies[0].state for f in out]) == REPAIRED
+    hits = [flagged[max(a - SLACK, 0):b + SLACK, k].any() for k, a, b, _ in events]
+    near = np.zeros(len(flagged), bool)
+    for _, a, b, _ in events:
+        near[max(a - CALM, 0):b + CALM] = True
+    return float(np.mean(hits)) if events else float("nan"), float(flagged[~near][:, MODELLED].mean())
+
+
+@pytest.mark.parametrize("mode", ["online", "offline"])
+def test_small_spikes_on_ankles_feet_hands_and_elbows_are_caught(mode):
+    """The extremities: a foot or a hand hangs on one bone (its departure across the bone is its turn,
+    real motion; along the bone, only noise or a jump), an ankle or an elbow between a long and a short
+    one. 5-15 cm spikes of 1-3 frames on them, the same walk as above."""
+    rec, events = _spiked_walk(seed=0, joints=EXTREMITIES)
+    recall, false_flags = _recall_and_calm_flags(rec, events, mode)
+    assert len(events) >= 50
+    # measured: online 0.85, offline 0.84 (main before this: 0.71 and 0.85); calm frame-joints flagged
+    # 0.04 % and 0.06 %
+    assert recall >= 0.8, recall
+    assert false_flags <= 0.01, false_flags
+
+
+def test_the_clean_walk_is_left_alone():
+    rec, _ = _spiked_walk(seed=0, joints=[])
+    for mode in ("online", "offline"):
+        _, false_flags = _recall_and_calm_flags(rec, [], mode)
+        # measured: online 0.04 %, offline 0.36 % (the whole-recording torque detector's own flags)
+        assert false_flags <= 0.01, (mode, false_flags)
+
+
+def test_a_spike_in_a_body_s_first_frames_is_caught_and_kept_out_of_its_calibration():
+    """A person who just stepped in: spikes on the frames the body is calibrated from (the 6th to the 8th)
+    and the first ones after (online), each on its own short take cut from the walk."""
+    if not CLIP_01_01.exists():
+        pytest.skip(f"{CLIP_01_01} not present")
+    rec = read_recording(CLIP_01_01)
+    truth = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
+    truth += np.array([0.0, 0.0, 2.5]) - np.nanmean(truth[:, KINECT_V2.root], axis=0)
+    rng = np.random.default_rng(3)
+    caught, better, n = 0, 0, 0
+    for i, start in enumerate(range(0, len(truth) - 60, 60)):
+        P = truth[start:start + 40] + rng.normal(0.0, 0.003, (40,) + truth.shape[1:])
+        k = [*EXTREMITIES, *SPIKED][i % (len(EXTREMITIES) + len(SPIKED))]
+        at = 5 + i % 6
+        d = rng.normal(size=3)
+        P[at, k] += rng.uniform(0.08, 0.15) * d / np.linalg.norm(d)
+        frames = [Frame(rec.frames[start + f].t, (Body(1, P[f], rec.frames[start].bodies[0].state),))
+                  for f in range(40)]
+        out = Pipeline(OnlineSettings(), rec.layout).run(Recording(rec.layout, "entry", frames, sensor=rec.sensor))
+        b = out[at].bodies[0]
+        caught += b.state[k] == REPAIRED
+        better += np.linalg.norm(b.joints[k] - truth[start + at, k]) < np.linalg.norm(P[at, k] - truth[start + at, k])
+        n += 1
+    assert n >= 10
+    # measured: 9 of 11 caught, 10 published nearer the truth than the spike (main before this: 0 of 11)
+    assert caught >= 0.75 * n, (caught, n)
+    assert better >= caught - 1, (better, caught)
