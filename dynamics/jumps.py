@@ -266,7 +266,7 @@ def bone_fit(P, ok, k, e, nbr, nlen):
     return meas, sub
 
 
-@njit(cache=True)
+@njit(cache=True)          # with its Python wrapper: CalibrationJumps calls it from Python
 def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last, rho, e, ray, thr, r2, gain, judged,
               jumped, alpha, floor, frames):
     """One frame. P (J, 3) the measurement (legs un-swapped), ok (J,) its usable joints; P is rewritten
