@@ -32,15 +32,23 @@ The cue, per modelled joint k with data and two frames of history, at frame t:
 - Evidence is combined over the neighbourhood: a joint over its threshold is blamed only if taking it
   out (its rho replaced by its neighbours' interpolation) removes more of the neighbourhood's normalised
   residual energy (its own and its neighbours', whose e it enters) than taking out any neighbour does:
-  both adjacent bones speak for it, and a neighbour's jump is not blamed on it. A joint on one bone (the
-  head, a hand, a foot: the freest segments, with one bone's evidence) must depart LEAF times as far.
+  both adjacent bones speak for it, and a neighbour's jump is not blamed on it.
+- Bones do not stretch, and a rigid segment turning keeps its length: a joint on one bone (the head, a
+  hand, a foot: the freest segments) is judged across its bone at LEAF times the threshold (its turn,
+  real motion's heavy tail) and along it, beyond the turn's centripetal pull, at RADIAL times a running
+  noise scale of its own (noise or a jump; no motion allowance); a joint between two bones adds the
+  length changes since the last frame of its bones to other such joints, at RADIAL times their running
+  noise scales (the energy of the bone it shares with a neighbour counts for whichever of the two is
+  taken out).
 A blamed joint's measurement is replaced by the position its neighbours' motion gives it, P_k - e_k (the
 repair is that position, not a hold), and that position is the accepted one the next frame is judged
 against, so a spike of several frames stays caught and its return is not. A jump holds its offset until
 it snaps back: blame whose departure changes by more than PLATEAU of itself from one frame to the next,
 or goes on for more than `frames` frames in a row, is the measurement moving on: it is taken again (and
 judged afresh from two frames of its own). Sensor tracking states are not used. One frame at a time,
-causal (frame t is decided when it arrives); offline runs the same step over a recording.
+causal (frame t is decided when it arrives); offline runs the same step over a recording. Online, a body's
+calibration frames are judged too (CalibrationJumps), and the kernel starts from their history and noise
+(initial_state), so a person who just stepped in is protected from the first judged frame.
 """
 import numpy as np
 from numba import njit
@@ -158,6 +166,24 @@ def initial_state(P, T, nbr, nbw):
             good = np.isfinite(u)
             if good.sum() >= 3:
                 scale2[k, 1] = max(float(np.median(u[good])) / MEDIAN_1D, S_MIN) ** 2
+        else:
+            # its bones' length changes from frame to frame (as _length_change), to the joints between two
+            changes = []
+            for n in nbr[k]:
+                if n < 0 or nbr[n, 1] < 0:
+                    continue
+                a = P[1:, k] - P[1:, n]
+                now = np.linalg.norm(a, axis=1)
+                mid = 0.5 * (P[1:, k] + P[1:, n])
+                depth = np.linalg.norm(mid, axis=1)
+                cos2 = ((a * mid).sum(axis=1) / np.maximum(now * depth, 1e-9)) ** 2
+                zm = np.clip(depth, Z_MIN, Z_MAX) / Z_REF
+                change = now - np.linalg.norm(P[:-1, k] - P[:-1, n], axis=1)
+                changes.append(np.abs(change) / np.sqrt(cos2 * zm ** 4 + (1.0 - cos2) * zm ** 2))
+            u = np.concatenate(changes) if changes else np.zeros(0)
+            u = u[np.isfinite(u)]
+            if len(u) >= 3:
+                scale2[k, 1] = max(float(np.median(u)) / MEDIAN_1D, S_MIN) ** 2
     return hist, hist_t, have, scale2
 
 
@@ -175,7 +201,7 @@ class CalibrationJumps:
         self.run = np.zeros(J, np.int64)         # kept between frames and handed to the kernel (jump_step)
         self.e_last = np.zeros((J, 3))
         self._scratch = (np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 2)), np.zeros(J),
-                         np.zeros(J), np.zeros(J, np.bool_))
+                         np.zeros(J), np.zeros(J), np.zeros(J, np.bool_))
         self.jumped = np.zeros(J, np.bool_)
 
     def judge(self, P_before, T_before, P, ok, t):
@@ -190,9 +216,9 @@ class CalibrationJumps:
             self.layout, P_before, min_frames=3)))
         hist, hist_t, have, scale2 = initial_state(P_before, T_before, nbr, w)
         X = np.where(ok[:, None], P, 0.0)
-        rho, e, ray, thr, r2, gain, judged = self._scratch
+        rho, e, ray, thr, r2, lr2, gain, judged = self._scratch
         any_jump = jump_step(X, np.ascontiguousarray(ok), float(t), nbr, w, nlen, hist, hist_t, have, scale2,
-                             self.run, self.e_last, rho, e, ray, thr, r2, gain, judged, self.jumped, self.alpha,
+                             self.run, self.e_last, rho, e, ray, thr, r2, lr2, gain, judged, self.jumped, self.alpha,
                              self.floor, self.frames)
         P[ok] = X[ok]
         return any_jump
@@ -236,6 +262,42 @@ def _radial(hist, k, p, e0, e1, e2, a0, a1, a2, ratio):
 
 
 @njit(cache=True, inline="always")
+def _length_change(P, hist, k, n):
+    """(change, depth factor) of the bone between joints k and n: its length now less its accepted length at
+    the last frame (a rigid bone turning keeps it), and the noise's depth factor along it at its middle
+    (axial (z/Z_REF)^2, lateral z/Z_REF)."""
+    a0, a1, a2 = P[k, 0] - P[n, 0], P[k, 1] - P[n, 1], P[k, 2] - P[n, 2]
+    now = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    b0, b1, b2 = hist[1, k, 0] - hist[1, n, 0], hist[1, k, 1] - hist[1, n, 1], hist[1, k, 2] - hist[1, n, 2]
+    m0, m1, m2 = 0.5 * (P[k, 0] + P[n, 0]), 0.5 * (P[k, 1] + P[n, 1]), 0.5 * (P[k, 2] + P[n, 2])
+    depth = np.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+    cos2 = 0.0
+    if now > 1e-9 and depth > 1e-9:
+        cos2 = ((a0 * m0 + a1 * m1 + a2 * m2) / (now * depth)) ** 2
+    z = min(Z_MAX, max(Z_MIN, depth)) / Z_REF
+    return now - np.sqrt(b0 * b0 + b1 * b1 + b2 * b2), np.sqrt(cos2 * z ** 4 + (1.0 - cos2) * z * z)
+
+
+@njit(cache=True, inline="always")
+def _bone_term(P, hist, k, n, scale2, floor):
+    """The energy of the lengthening of the bone between two joints each between two bones, against
+    RADIAL times their running along-bone noise scales: bones do not grow, so a bone measured longer than
+    a frame ago was stretched by a jump of either end (a turn keeps its length). A bone measured shorter
+    may be a limb folding out of the sensor's view (an occlusion's collapse, dynamics.occlusion's to
+    judge: putting its joints back would hide the fold from it), so shortening is not counted here."""
+    change, f = _length_change(P, hist, k, n)
+    t = max(RADIAL * np.sqrt(0.5 * (scale2[k, 1] + scale2[n, 1])) * f, floor)
+    return (max(change, 0.0) / t) ** 2
+
+
+@njit(cache=True, inline="always")
+def _chained(nbr, ok, have, k, n):
+    """Whether the bone between k and n is judged by its length change: both ends between two bones (a
+    joint on one bone is judged along its bone by _leaf_r2), measured now and at the last frame."""
+    return n >= 0 and nbr[n, 1] >= 0 and nbr[k, 1] >= 0 and ok[n] and have[n] >= 1 and ok[k] and have[k] >= 1
+
+
+@njit(cache=True, inline="always")
 def _leaf_r2(hist, k, p, e0, e1, e2, a0, a1, a2, t_ax, t_lat, rscale2, z, ratio, floor):
     """The departure e of a joint on one bone (head, hand, foot; p its parent) against its thresholds
     t_ax, t_lat along and across the ray a. A rigid segment turning about its parent changes its bone's
@@ -267,8 +329,8 @@ def bone_fit(P, ok, k, e, nbr, nlen):
 
 
 @njit(cache=True)          # with its Python wrapper: CalibrationJumps calls it from Python
-def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last, rho, e, ray, thr, r2, gain, judged,
-              jumped, alpha, floor, frames):
+def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last, rho, e, ray, thr, r2, lr2, gain,
+              judged, jumped, alpha, floor, frames):
     """One frame. P (J, 3) the measurement (legs un-swapped), ok (J,) its usable joints; P is rewritten
     where a joint jumped (jumped (J,) set there). State kept between frames: hist (2, J, 3) the accepted
     positions of the last two frames at hist_t (2,), have (J,) frames of history per joint (0-2), scale2
@@ -324,8 +386,18 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
             r2[k] = _leaf_r2(hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2],
                              thr[k, 0], thr[k, 1], scale2[k, 1], z, ratio, floor)
         judged[k] = True
+    # a joint between two bones: its bones' length changes are evidence too (bones do not stretch)
+    for k in range(J):
+        lr2[k] = 0.0
+        if judged[k] and nbr[k, 1] >= 0:
+            for i in range(nbr.shape[1]):
+                n = nbr[k, i]
+                if _chained(nbr, ok, have, k, n):
+                    lr2[k] += _bone_term(P, hist, k, n, scale2, floor)
+            r2[k] += lr2[k]
     # evidence over the neighbourhood: what taking k out explains (its own residual, and its share of its
-    # judged neighbours' residuals, which it enters with their weight for it)
+    # judged neighbours' residuals, which it enters with their weight for it, and the length change of
+    # the bone it shares with them)
     any_jump = False
     for k in range(J):
         gain[k] = -1.0
@@ -344,8 +416,10 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
                     if x == k:
                         wn = nbw[n, m]
             wn /= wsum
-            g += r2[n] - _r2(e[n, 0] + wn * e[k, 0], e[n, 1] + wn * e[k, 1], e[n, 2] + wn * e[k, 2], ray[n, 0],
-                             ray[n, 1], ray[n, 2], thr[n, 0], thr[n, 1])
+            g += r2[n] - lr2[n] - _r2(e[n, 0] + wn * e[k, 0], e[n, 1] + wn * e[k, 1], e[n, 2] + wn * e[k, 2],
+                                      ray[n, 0], ray[n, 1], ray[n, 2], thr[n, 0], thr[n, 1])
+            if _chained(nbr, ok, have, n, k):
+                g += _bone_term(P, hist, n, k, scale2, floor)
         gain[k] = g
     for k in range(J):
         best = gain[k] > 0.0
@@ -392,7 +466,14 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
         u = np.sqrt(_r2(e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], z * z, z) / 3.0)
         scale = np.sqrt(scale2[k, 0]) * np.exp(STEP if u > MEDIAN * np.sqrt(scale2[k, 0]) else -STEP)
         scale2[k, 0] = max(scale, S_MIN) ** 2
-        if nbr[k, 1] < 0:       # a joint on one bone: the noise along its bone too
+        if nbr[k, 1] >= 0:      # a joint between two bones: the noise of its bones' lengths
+            for i in range(nbr.shape[1]):
+                n = nbr[k, i]
+                if _chained(nbr, ok, have, k, n):
+                    change, f = _length_change(P, hist, k, n)
+                    up = abs(change) / f > MEDIAN_1D * np.sqrt(scale2[k, 1])
+                    scale2[k, 1] = max(np.sqrt(scale2[k, 1]) * np.exp(STEP if up else -STEP), S_MIN) ** 2
+        else:                   # a joint on one bone: the noise along its bone
             radial, proj, cos2, b0, b1, b2 = _radial(hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2], ray[k, 0],
                                                      ray[k, 1], ray[k, 2], ratio)
             u = abs(radial) / np.sqrt(cos2 * z ** 4 + (1.0 - cos2) * z * z)
@@ -431,10 +512,10 @@ def jumps_recording(P, OK, T, nbr, nbw, nlen, alpha, floor, frames, JUMPED, DEPA
     run = np.zeros(J, np.int64)
     e_last = np.zeros((J, 3))
     rho, e, ray = np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3))
-    thr, r2, gain = np.zeros((J, 2)), np.zeros(J), np.zeros(J)
+    thr, r2, lr2, gain = np.zeros((J, 2)), np.zeros(J), np.zeros(J), np.zeros(J)
     judged = np.zeros(J, np.bool_)
     for f in range(F):
         jump_step(P[f], OK[f], T[f], nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last, rho, e, ray, thr, r2,
-                  gain, judged, JUMPED[f], alpha, floor, frames)
+                  lr2, gain, judged, JUMPED[f], alpha, floor, frames)
         for k in range(J):
             DEPART[f, k] = r2[k] if judged[k] else 0.0

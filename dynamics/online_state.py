@@ -122,6 +122,7 @@ FIELDS = (
     Field("jump_ray", ("J", 3), F8, SCRATCH, "unit ray from the sensor"),
     Field("jump_thr", ("J", 2), F8, SCRATCH, "thresholds along and across the ray"),
     Field("jump_r2", ("J",), F8, SCRATCH, "normalised residual energy"),
+    Field("jump_lr2", ("J",), F8, SCRATCH, "the part of it from its bones' length changes"),
     Field("jump_gain", ("J",), F8, SCRATCH, "what taking the joint out explains"),
     Field("jump_judged", ("J",), B1, SCRATCH, "judged for a jump this frame"),
     Field("jumped", ("J",), B1, SCRATCH, "put back where its neighbours' motion takes it this frame"),

@@ -205,7 +205,7 @@ def measure(s, t):
         jump_swp[k] = swp[k]
     cfg = s.cfg
     jump_step(P, ok, t, s.jump_nbr, s.jump_w, s.jump_len, s.jump_hist, s.jump_t, s.jump_have, s.jump_scale,
-              s.jump_run, s.jump_e_last, s.jump_rho, s.jump_e, s.jump_ray, s.jump_thr, s.jump_r2, s.jump_gain,
+              s.jump_run, s.jump_e_last, s.jump_rho, s.jump_e, s.jump_ray, s.jump_thr, s.jump_r2, s.jump_lr2, s.jump_gain,
               s.jump_judged, s.jumped, cfg[C_JUMP_ALPHA], cfg[C_JUMP_FLOOR], cfg[C_JUMP_FRAMES])
     # a joint put back keeps its bone to its parent within the stretch tolerance (bones do not stretch)
     jumped, lparent, joint_offset, stretch = s.jumped, s.lparent, s.joint_offset, cfg[C_STRETCH]

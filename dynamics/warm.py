@@ -128,7 +128,7 @@ _PARTS = (
     # measure's heavy callees, so that the other process can take them meanwhile
     Unit("jumps", "inverse kinematics", (), _kernel(
         jump_step, "P", "ok", _F8, "jump_nbr", "jump_w", "jump_len", "jump_hist", "jump_t", "jump_have", "jump_scale",
-        "jump_run", "jump_e_last", "jump_rho", "jump_e", "jump_ray", "jump_thr", "jump_r2", "jump_gain",
+        "jump_run", "jump_e_last", "jump_rho", "jump_e", "jump_ray", "jump_thr", "jump_r2", "jump_lr2", "jump_gain",
         "jump_judged", "jumped", _F8, _F8, _F8)),
     Unit("occlusion", "inverse kinematics", (), _stages(("occlusion", (_F8,)))),
     Unit("measure", "inverse kinematics", ("ik_frame", "jumps", "occlusion"),

@@ -53,12 +53,12 @@ def test_small_spikes_on_spine_knees_and_ankles_are_caught_and_calm_frames_left_
     for _, a, b, _ in events:
         near[max(a - CALM, 0):b + CALM] = True
     calm = ~near
-    calm[:8] = False                 # online passes the calibration frames through
+    calm[:8] = False                 # the calibration frames (online)
     false_flags = flagged[calm][:, MODELLED].mean()
     assert len(events) >= 50
-    # measured: online 0.84, offline 0.76, no calm frame-joint flagged (main before dynamics.jumps: 0.42 and
-    # 0.46, 0.36 % and 0 %); the issue's 0.95 is not reached on this clip's jumps and landings
-    assert np.mean(hits) >= 0.75, [e for e, h in zip(events, hits) if not h]
+    # measured: online 0.93, offline 0.85 (0.82 and 0.78 before the bones' lengthening was evidence; main
+    # before dynamics.jumps: 0.42 and 0.46), calm frame-joints flagged at most 0.06 %
+    assert np.mean(hits) >= 0.8, [e for e, h in zip(events, hits) if not h]
     assert false_flags <= 0.01, false_flags
 
 
@@ -85,8 +85,8 @@ def test_small_spikes_on_ankles_feet_hands_and_elbows_are_caught(mode):
     rec, events = _spiked_walk(seed=0, joints=EXTREMITIES)
     recall, false_flags = _recall_and_calm_flags(rec, events, mode)
     assert len(events) >= 50
-    # measured: online 0.85, offline 0.84 (main before this: 0.71 and 0.85); calm frame-joints flagged
-    # 0.04 % and 0.06 %
+    # measured: online 0.87, offline 0.85 (main before branch recall2: 0.85 and 0.84: on this near, low-noise
+    # clip the sweep, not this test, measures the gain); calm frame-joints flagged 0.04 % and 0.06 %
     assert recall >= 0.8, recall
     assert false_flags <= 0.01, false_flags
 
@@ -123,6 +123,6 @@ def test_a_spike_in_a_body_s_first_frames_is_caught_and_kept_out_of_its_calibrat
         better += np.linalg.norm(b.joints[k] - truth[start + at, k]) < np.linalg.norm(P[at, k] - truth[start + at, k])
         n += 1
     assert n >= 10
-    # measured: 9 of 11 caught, 10 published nearer the truth than the spike (main before this: 0 of 11)
+    # measured: 9 of 11 caught, 10 published nearer the truth than the spike (main before branch recall2: 1)
     assert caught >= 0.75 * n, (caught, n)
     assert better >= caught - 1, (better, caught)
