@@ -64,6 +64,7 @@ S_MIN = 0.001          # m: the scale never learns below this
 STEP = 0.05            # per frame: the running median's step (log scale): x1.6 or /1.6 in ten frames
 MEDIAN = 0.888         # the median of a Gaussian residual's per-axis RMS over three axes, in scales
 MEDIAN_1D = 0.6745     # ... and of its size along one axis
+GROW2 = float(np.exp(2.0 * STEP))   # the running median's step, on a squared scale
 MOTION = 1.0          # share of the joint's relative speed (per frame) its relative motion may change by in a frame
 LEAF = 1.5            # a joint on one bone (head, hands, feet) must depart across it this many times its threshold
 RADIAL = 4.0          # ... and along it this many noise scales (a Gaussian's two-sided tail there: 6e-5)
@@ -201,7 +202,7 @@ class CalibrationJumps:
         self.run = np.zeros(J, np.int64)         # kept between frames and handed to the kernel (jump_step)
         self.e_last = np.zeros((J, 3))
         self._scratch = (np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 2)), np.zeros(J),
-                         np.zeros(J), np.zeros(J), np.zeros(J, np.bool_))
+                         np.zeros((J, MAX_NEIGHBOURS + 1)), np.zeros(J), np.zeros(J, np.bool_))
         self.jumped = np.zeros(J, np.bool_)
 
     def judge(self, P_before, T_before, P, ok, t):
@@ -233,11 +234,11 @@ def _read_only(a):
 
 
 @njit(cache=True, inline="always")
-def _r2(v0, v1, v2, a0, a1, a2, t_ax, t_lat):
-    """Squared size of v against the thresholds along the unit ray a and across it."""
+def _r2(v0, v1, v2, a0, a1, a2, t_ax2, t_lat2):
+    """Squared size of v against the squared thresholds along the unit ray a and across it."""
     ax = v0 * a0 + v1 * a1 + v2 * a2
     lat = max(v0 * v0 + v1 * v1 + v2 * v2 - ax * ax, 0.0)
-    return ax * ax / (t_ax * t_ax) + lat / (t_lat * t_lat)
+    return ax * ax / t_ax2 + lat / t_lat2
 
 
 @njit(cache=True, inline="always")
@@ -263,31 +264,17 @@ def _radial(hist, k, p, e0, e1, e2, a0, a1, a2, ratio):
 
 @njit(cache=True, inline="always")
 def _length_change(P, hist, k, n):
-    """(change, depth factor) of the bone between joints k and n: its length now less its accepted length at
-    the last frame (a rigid bone turning keeps it), and the noise's depth factor along it at its middle
-    (axial (z/Z_REF)^2, lateral z/Z_REF)."""
+    """(change, f2) of the bone between joints k and n: its length now less its accepted length at the
+    last frame (a rigid bone turning keeps it), and the square of the noise's depth factor along it at its
+    middle (axial (z/Z_REF)^2, lateral z/Z_REF). Two square roots, no more: it runs for every bone."""
     a0, a1, a2 = P[k, 0] - P[n, 0], P[k, 1] - P[n, 1], P[k, 2] - P[n, 2]
-    now = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    now2 = a0 * a0 + a1 * a1 + a2 * a2
     b0, b1, b2 = hist[1, k, 0] - hist[1, n, 0], hist[1, k, 1] - hist[1, n, 1], hist[1, k, 2] - hist[1, n, 2]
-    m0, m1, m2 = 0.5 * (P[k, 0] + P[n, 0]), 0.5 * (P[k, 1] + P[n, 1]), 0.5 * (P[k, 2] + P[n, 2])
-    depth = np.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
-    cos2 = 0.0
-    if now > 1e-9 and depth > 1e-9:
-        cos2 = ((a0 * m0 + a1 * m1 + a2 * m2) / (now * depth)) ** 2
-    z = min(Z_MAX, max(Z_MIN, depth)) / Z_REF
-    return now - np.sqrt(b0 * b0 + b1 * b1 + b2 * b2), np.sqrt(cos2 * z ** 4 + (1.0 - cos2) * z * z)
-
-
-@njit(cache=True, inline="always")
-def _bone_term(P, hist, k, n, scale2, floor):
-    """The energy of the lengthening of the bone between two joints each between two bones, against
-    RADIAL times their running along-bone noise scales: bones do not grow, so a bone measured longer than
-    a frame ago was stretched by a jump of either end (a turn keeps its length). A bone measured shorter
-    may be a limb folding out of the sensor's view (an occlusion's collapse, dynamics.occlusion's to
-    judge: putting its joints back would hide the fold from it), so shortening is not counted here."""
-    change, f = _length_change(P, hist, k, n)
-    t = max(RADIAL * np.sqrt(0.5 * (scale2[k, 1] + scale2[n, 1])) * f, floor)
-    return (max(change, 0.0) / t) ** 2
+    m0, m1, m2 = P[k, 0] + P[n, 0], P[k, 1] + P[n, 1], P[k, 2] + P[n, 2]     # twice the middle
+    depth2 = m0 * m0 + m1 * m1 + m2 * m2
+    cos2 = (a0 * m0 + a1 * m1 + a2 * m2) ** 2 / (now2 * depth2) if now2 > 1e-18 and depth2 > 1e-18 else 0.0
+    z2 = min(4.0 * Z_MAX * Z_MAX, max(4.0 * Z_MIN * Z_MIN, depth2)) / (4.0 * Z_REF * Z_REF)
+    return np.sqrt(now2) - np.sqrt(b0 * b0 + b1 * b1 + b2 * b2), cos2 * z2 * z2 + (1.0 - cos2) * z2
 
 
 @njit(cache=True, inline="always")
@@ -298,17 +285,17 @@ def _chained(nbr, ok, have, k, n):
 
 
 @njit(cache=True, inline="always")
-def _leaf_r2(hist, k, p, e0, e1, e2, a0, a1, a2, t_ax, t_lat, rscale2, z, ratio, floor):
+def _leaf_r2(hist, k, p, e0, e1, e2, a0, a1, a2, t_ax2, t_lat2, rscale2, z, ratio, floor):
     """The departure e of a joint on one bone (head, hand, foot; p its parent) against its thresholds
-    t_ax, t_lat along and across the ray a. A rigid segment turning about its parent changes its bone's
+    (squared) t_ax2, t_lat2 along and across the ray a. A rigid segment turning about its parent changes its bone's
     direction, not its length: the departure across the bone is the segment's angular acceleration
     (real motion's heavy tail: judged at LEAF times the thresholds); the part along it, beyond the
     centripetal pull of the turn, is the sensor's noise along the bone or a jump: judged at RADIAL times
     its own running noise scale rscale2 (no motion allowance)."""
     radial, proj, cos2, b0, b1, b2 = _radial(hist, k, p, e0, e1, e2, a0, a1, a2, ratio)
-    across = _r2(e0 - proj * b0, e1 - proj * b1, e2 - proj * b2, a0, a1, a2, t_ax, t_lat) / (LEAF * LEAF)
-    t_r = max(RADIAL * np.sqrt(rscale2 * (cos2 * z ** 4 + (1.0 - cos2) * z * z)), floor)
-    return across + (radial / t_r) ** 2
+    across = _r2(e0 - proj * b0, e1 - proj * b1, e2 - proj * b2, a0, a1, a2, t_ax2, t_lat2) / (LEAF * LEAF)
+    t_r2 = max(RADIAL * RADIAL * rscale2 * (cos2 * z ** 4 + (1.0 - cos2) * z * z), floor * floor)
+    return across + radial * radial / t_r2
 
 
 @njit(cache=True)
@@ -334,9 +321,10 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
     """One frame. P (J, 3) the measurement (legs un-swapped), ok (J,) its usable joints; P is rewritten
     where a joint jumped (jumped (J,) set there). State kept between frames: hist (2, J, 3) the accepted
     positions of the last two frames at hist_t (2,), have (J,) frames of history per joint (0-2), scale2
-    (J, 2) the running per-axis noise scale squared at Z_REF (and, of a joint on one bone, along it), run (J,) frames in a row blamed, e_last (J, 3)
-    the departure at the last blamed frame. Scratch: rho,
-    e (J, 3), ray (J, 3), thr (J, 2), r2, gain (J,), judged (J,). Returns whether any joint jumped."""
+    (J, 2) the running per-axis noise scale squared at Z_REF and that of its bones' length changes (of a
+    joint on one bone: along its bone), run (J,) frames in a row blamed, e_last (J, 3) the departure at the
+    last blamed frame. Scratch: rho, e (J, 3), ray (J, 3), thr (J, 2) (the thresholds,
+    squared), r2, gain (J,), lr2 (J, 5), judged (J,). Returns whether any joint jumped."""
     J = P.shape[0]
     h0 = hist_t[1] - hist_t[0]
     h1 = t - hist_t[1]
@@ -357,44 +345,63 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
                 wsum += nbw[k, i]
         if wsum <= 0.0:
             continue
+        # and the joint's own motion relative to its neighbours over the last frame (u): a chain flexing
+        # fast changes its flexion's speed by a share of that speed within a frame
+        u0, u1, u2 = hist[1, k, 0] - hist[0, k, 0], hist[1, k, 1] - hist[0, k, 1], hist[1, k, 2] - hist[0, k, 2]
         for j in range(3):
             e[k, j] = rho[k, j]
         for i in range(nbr.shape[1]):
             n = nbr[k, i]
             if n >= 0 and ok[n] and have[n] >= 2:
+                w = nbw[k, i] / wsum
                 for j in range(3):
-                    e[k, j] -= nbw[k, i] / wsum * rho[n, j]
-        # the joint's own motion relative to its neighbours over the last frame: a chain flexing fast
-        # changes its flexion's speed by a share of that speed within a frame
-        m2 = 0.0
-        for j in range(3):
-            u = hist[1, k, j] - hist[0, k, j]
-            for i in range(nbr.shape[1]):
-                n = nbr[k, i]
-                if n >= 0 and ok[n] and have[n] >= 2:
-                    u -= nbw[k, i] / wsum * (hist[1, n, j] - hist[0, n, j])
-            m2 += (MOTION * ratio * u) ** 2
+                    e[k, j] -= w * rho[n, j]
+                u0 -= w * (hist[1, n, 0] - hist[0, n, 0])
+                u1 -= w * (hist[1, n, 1] - hist[0, n, 1])
+                u2 -= w * (hist[1, n, 2] - hist[0, n, 2])
+        m2 = (MOTION * ratio) ** 2 * (u0 * u0 + u1 * u1 + u2 * u2)
         z = np.sqrt(P[k, 0] ** 2 + P[k, 1] ** 2 + P[k, 2] ** 2)
         for j in range(3):
             ray[k, j] = P[k, j] / z if z > 0 else (1.0 if j == 2 else 0.0)
         z = min(Z_MAX, max(Z_MIN, z)) / Z_REF
         s2 = alpha * alpha * scale2[k, 0]
-        thr[k, 0] = max(np.sqrt(s2 * z ** 4 + m2), floor)
-        thr[k, 1] = max(np.sqrt(s2 * z * z + m2), floor)
+        thr[k, 0] = max(s2 * z ** 4 + m2, floor * floor)     # squared, as _r2 takes them
+        thr[k, 1] = max(s2 * z * z + m2, floor * floor)
         r2[k] = _r2(e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], thr[k, 0], thr[k, 1])
         if nbr[k, 1] < 0:
             r2[k] = _leaf_r2(hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2],
                              thr[k, 0], thr[k, 1], scale2[k, 1], z, ratio, floor)
         judged[k] = True
-    # a joint between two bones: its bones' length changes are evidence too (bones do not stretch)
+    # a joint between two bones: the lengthening of its bones to other such joints is evidence too (bones
+    # do not grow; a turn keeps a bone's length); a bone measured shorter may be a limb folding out of
+    # the sensor's view (an occlusion's collapse, dynamics.occlusion's to judge: putting its joints back
+    # would hide the fold from it), so shortening is not counted. Each bone once (from its lower index
+    # end), against RADIAL times its ends' running noise scales of length changes, which it feeds (a
+    # median tracker fed every frame: a jump moves it one step as any frame does); lr2[k, 0] the sum over
+    # k's bones, lr2[k, 1 + i] the bone to nbr[k, i]
     for k in range(J):
-        lr2[k] = 0.0
-        if judged[k] and nbr[k, 1] >= 0:
-            for i in range(nbr.shape[1]):
-                n = nbr[k, i]
-                if _chained(nbr, ok, have, k, n):
-                    lr2[k] += _bone_term(P, hist, k, n, scale2, floor)
-            r2[k] += lr2[k]
+        for i in range(lr2.shape[1]):
+            lr2[k, i] = 0.0
+    for k in range(J):
+        for i in range(nbr.shape[1]):
+            n = nbr[k, i]
+            if n > k and _chained(nbr, ok, have, k, n):
+                change, f2 = _length_change(P, hist, k, n)
+                t2 = max(RADIAL * RADIAL * 0.5 * (scale2[k, 1] + scale2[n, 1]) * f2, floor * floor)
+                term = max(change, 0.0) ** 2 / t2
+                lr2[k, 0] += term
+                lr2[k, 1 + i] = term
+                lr2[n, 0] += term
+                for m in range(nbr.shape[1]):
+                    if nbr[n, m] == k:
+                        lr2[n, 1 + m] = term
+                c2 = change * change
+                for x in (k, n):
+                    grow = c2 > MEDIAN_1D * MEDIAN_1D * scale2[x, 1] * f2
+                    scale2[x, 1] = max(scale2[x, 1] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
+    for k in range(J):
+        if judged[k]:
+            r2[k] += lr2[k, 0]
     # evidence over the neighbourhood: what taking k out explains (its own residual, and its share of its
     # judged neighbours' residuals, which it enters with their weight for it, and the length change of
     # the bone it shares with them)
@@ -416,10 +423,8 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
                     if x == k:
                         wn = nbw[n, m]
             wn /= wsum
-            g += r2[n] - lr2[n] - _r2(e[n, 0] + wn * e[k, 0], e[n, 1] + wn * e[k, 1], e[n, 2] + wn * e[k, 2],
-                                      ray[n, 0], ray[n, 1], ray[n, 2], thr[n, 0], thr[n, 1])
-            if _chained(nbr, ok, have, n, k):
-                g += _bone_term(P, hist, n, k, scale2, floor)
+            g += r2[n] - lr2[n, 0] - _r2(e[n, 0] + wn * e[k, 0], e[n, 1] + wn * e[k, 1], e[n, 2] + wn * e[k, 2],
+                                         ray[n, 0], ray[n, 1], ray[n, 2], thr[n, 0], thr[n, 1]) + lr2[k, 1 + i]
         gain[k] = g
     for k in range(J):
         best = gain[k] > 0.0
@@ -462,23 +467,17 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
                 clean = False
         if not clean:
             continue
-        z = min(Z_MAX, max(Z_MIN, np.sqrt(P[k, 0] ** 2 + P[k, 1] ** 2 + P[k, 2] ** 2))) / Z_REF
-        u = np.sqrt(_r2(e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], z * z, z) / 3.0)
-        scale = np.sqrt(scale2[k, 0]) * np.exp(STEP if u > MEDIAN * np.sqrt(scale2[k, 0]) else -STEP)
-        scale2[k, 0] = max(scale, S_MIN) ** 2
-        if nbr[k, 1] >= 0:      # a joint between two bones: the noise of its bones' lengths
-            for i in range(nbr.shape[1]):
-                n = nbr[k, i]
-                if _chained(nbr, ok, have, k, n):
-                    change, f = _length_change(P, hist, k, n)
-                    up = abs(change) / f > MEDIAN_1D * np.sqrt(scale2[k, 1])
-                    scale2[k, 1] = max(np.sqrt(scale2[k, 1]) * np.exp(STEP if up else -STEP), S_MIN) ** 2
-        else:                   # a joint on one bone: the noise along its bone
+        # (squared throughout, the step a constant factor: no root or exponential per joint)
+        z = min(Z_MAX, max(Z_MIN, P[k, 0] * ray[k, 0] + P[k, 1] * ray[k, 1] + P[k, 2] * ray[k, 2])) / Z_REF
+        z2 = z * z
+        grow = _r2(e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], z2 * z2, z2) / 3.0 > \
+            MEDIAN * MEDIAN * scale2[k, 0]
+        scale2[k, 0] = max(scale2[k, 0] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
+        if nbr[k, 1] < 0:       # a joint on one bone: the noise along its bone
             radial, proj, cos2, b0, b1, b2 = _radial(hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2], ray[k, 0],
                                                      ray[k, 1], ray[k, 2], ratio)
-            u = abs(radial) / np.sqrt(cos2 * z ** 4 + (1.0 - cos2) * z * z)
-            scale = np.sqrt(scale2[k, 1]) * np.exp(STEP if u > MEDIAN_1D * np.sqrt(scale2[k, 1]) else -STEP)
-            scale2[k, 1] = max(scale, S_MIN) ** 2
+            grow = radial * radial > MEDIAN_1D * MEDIAN_1D * scale2[k, 1] * (cos2 * z2 * z2 + (1.0 - cos2) * z2)
+            scale2[k, 1] = max(scale2[k, 1] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
     for k in range(J):
         if jumped[k]:
             for j in range(3):
@@ -512,7 +511,7 @@ def jumps_recording(P, OK, T, nbr, nbw, nlen, alpha, floor, frames, JUMPED, DEPA
     run = np.zeros(J, np.int64)
     e_last = np.zeros((J, 3))
     rho, e, ray = np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3))
-    thr, r2, lr2, gain = np.zeros((J, 2)), np.zeros(J), np.zeros(J), np.zeros(J)
+    thr, r2, lr2, gain = np.zeros((J, 2)), np.zeros(J), np.zeros((J, MAX_NEIGHBOURS + 1)), np.zeros(J)
     judged = np.zeros(J, np.bool_)
     for f in range(F):
         jump_step(P[f], OK[f], T[f], nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last, rho, e, ray, thr, r2,
