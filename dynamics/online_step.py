@@ -207,8 +207,22 @@ def measure(s, t):
     jump_step(P, ok, t, s.jump_nbr, s.jump_w, s.jump_len, s.jump_hist, s.jump_t, s.jump_have, s.jump_scale,
               s.jump_run, s.jump_e_last, s.jump_rho, s.jump_e, s.jump_ray, s.jump_thr, s.jump_r2, s.jump_lr2, s.jump_gain,
               s.jump_judged, s.jumped, cfg[C_JUMP_ALPHA], cfg[C_JUMP_FLOOR], cfg[C_JUMP_FRAMES])
+    # a limb the occlusion stage found hidden on the last frame is its to judge and predict: a joint of it
+    # put back by the jump test would hide the limb's fold from that stage's evidence (and its input is
+    # replaced by the prediction anyway), so its measurement is kept and accepted as it is
+    jumped, e, limb_joint, occ_on, jump_hist = s.jumped, s.jump_e, s.limb_joint, s.occ_on, s.jump_hist
+    for i in range(limb_joint.shape[0]):
+        if occ_on[i]:
+            for m in range(limb_joint.shape[1]):
+                k = limb_joint[i, m]
+                if k >= 0 and jumped[k]:
+                    jumped[k] = False
+                    s.jump_run[k] = 0
+                    for j in range(3):
+                        P[k, j] += e[k, j]
+                        jump_hist[1, k, j] = P[k, j]
     # a joint put back keeps its bone to its parent within the stretch tolerance (bones do not stretch)
-    jumped, lparent, joint_offset, stretch = s.jumped, s.lparent, s.joint_offset, cfg[C_STRETCH]
+    lparent, joint_offset, stretch = s.lparent, s.joint_offset, cfg[C_STRETCH]
     for k in range(jumped.shape[0]):
         p = lparent[k]
         if jumped[k] and p >= 0 and ok[p]:
