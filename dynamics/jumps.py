@@ -112,7 +112,8 @@ def initial_state(P, T, nbr, nbw):
     them): (hist (2, J, 3), hist_t (2,), have (J,), scale2 (J, 2)) as jump_step keeps them. Each joint's
     scale is the median of its departures' per-axis size over the calibration frames (as jump_step
     learns it, from the measurement: a median is not moved by a spike among them), and a joint on one
-    bone's the median of its departures along the bone, S_PRIOR where fewer than three were measured."""
+    bone's the median of its departures along the bone; the per-axis one never below S_PRIOR (the prior
+    where fewer than three were measured)."""
     P = np.asarray(P, dtype=np.float64)
     n, J = P.shape[0], P.shape[1]
     ok = np.isfinite(P).all(axis=2)
@@ -151,7 +152,9 @@ def initial_state(P, T, nbr, nbw):
         ax = (e * ray).sum(axis=1)
         lat = np.maximum((e * e).sum(axis=1) - ax * ax, 0.0)
         u = np.sqrt((ax * ax / z ** 4 + lat / z ** 2) / 3.0)
-        scale2[k, 0] = max(float(np.median(u)) / MEDIAN, S_MIN) ** 2
+        # never below the prior: a few first frames of a person standing still are no measure of the
+        # motion to come (they only raise it, for a far or noisy body)
+        scale2[k, 0] = max(float(np.median(u)) / MEDIAN, S_PRIOR) ** 2
         if nbr[k, 1] < 0:
             # along the bone at the frame before (as _radial), beyond the centripetal pull of its turn
             p = nbr[k, 0]
