@@ -32,15 +32,23 @@ The cue, per modelled joint k with data and two frames of history, at frame t:
 - Evidence is combined over the neighbourhood: a joint over its threshold is blamed only if taking it
   out (its rho replaced by its neighbours' interpolation) removes more of the neighbourhood's normalised
   residual energy (its own and its neighbours', whose e it enters) than taking out any neighbour does:
-  both adjacent bones speak for it, and a neighbour's jump is not blamed on it. A joint on one bone (the
-  head, a hand, a foot: the freest segments, with one bone's evidence) must depart LEAF times as far.
+  both adjacent bones speak for it, and a neighbour's jump is not blamed on it.
+- Bones do not stretch, and a rigid segment turning keeps its length: a joint on one bone (the head, a
+  hand, a foot: the freest segments) is judged across its bone at LEAF times the threshold (its turn,
+  real motion's heavy tail) and along it, beyond the turn's centripetal pull, at RADIAL times a running
+  noise scale of its own (noise or a jump; no motion allowance); a joint between two bones adds the
+  length changes since the last frame of its bones to other such joints, at RADIAL times their running
+  noise scales (the energy of the bone it shares with a neighbour counts for whichever of the two is
+  taken out).
 A blamed joint's measurement is replaced by the position its neighbours' motion gives it, P_k - e_k (the
 repair is that position, not a hold), and that position is the accepted one the next frame is judged
 against, so a spike of several frames stays caught and its return is not. A jump holds its offset until
 it snaps back: blame whose departure changes by more than PLATEAU of itself from one frame to the next,
 or goes on for more than `frames` frames in a row, is the measurement moving on: it is taken again (and
 judged afresh from two frames of its own). Sensor tracking states are not used. One frame at a time,
-causal (frame t is decided when it arrives); offline runs the same step over a recording.
+causal (frame t is decided when it arrives); offline runs the same step over a recording. Online, a body's
+calibration frames are judged too (CalibrationJumps), and the kernel starts from their history and noise
+(initial_state), so a person who just stepped in is protected from the first judged frame.
 """
 import numpy as np
 from numba import njit
@@ -55,12 +63,16 @@ S_PRIOR = 0.006        # m: per-axis noise scale at Z_REF before any frame is se
 S_MIN = 0.001          # m: the scale never learns below this
 STEP = 0.05            # per frame: the running median's step (log scale): x1.6 or /1.6 in ten frames
 MEDIAN = 0.888         # the median of a Gaussian residual's per-axis RMS over three axes, in scales
+MEDIAN_1D = 0.6745     # ... and of its size along one axis
+GROW2 = float(np.exp(2.0 * STEP))   # the running median's step, on a squared scale
 MOTION = 1.0          # share of the joint's relative speed (per frame) its relative motion may change by in a frame
-LEAF = 1.5            # a joint on one bone (head, hands, feet) must depart this many times its threshold
+LEAF = 1.5            # a joint on one bone (head, hands, feet) must depart across it this many times its threshold
+RADIAL = 4.0          # ... and along it this many noise scales (a Gaussian's two-sided tail there: 6e-5)
 SHORT = 0.15          # m: shorter bones weigh as this in a joint's interpolation
 RETURN = 0.02         # m: a departure that brings the joint's bones this much nearer their lengths came back
 PLATEAU = 0.5         # a repeated blame must hold its departure within this share of the last one
 MAX_NEIGHBOURS = 4
+MIN_CALIBRATION = 5    # calibration frames before one is judged: three departures behind it
 
 
 def jump_plan(layout, lengths):
@@ -92,12 +104,201 @@ def jump_plan(layout, lengths):
     return nbr, w, nlen
 
 
+def initial_state(P, T, nbr, nbw):
+    """The jump test's state after a body's calibration frames P (n, J, 3; NaN where missing) at times T
+    (n,), so that the first frame after them is judged (a person who just stepped in is protected from
+    the first judged frame, not two frames later) by the body's own noise (a far or noisy body's feet
+    depart from their neighbours' motion by centimetres every frame: a near body's scale would flag
+    them): (hist (2, J, 3), hist_t (2,), have (J,), scale2 (J, 2)) as jump_step keeps them. Each joint's
+    scale is the median of its departures' per-axis size over the calibration frames (as jump_step
+    learns it, from the measurement: a median is not moved by a spike among them), and a joint on one
+    bone's the median of its departures along the bone; the per-axis one never below S_PRIOR (the prior
+    where fewer than three were measured)."""
+    P = np.asarray(P, dtype=np.float64)
+    n, J = P.shape[0], P.shape[1]
+    ok = np.isfinite(P).all(axis=2)
+    hist = np.zeros((2, J, 3))
+    hist_t = np.zeros(2)
+    have = np.zeros(J, np.int64)
+    scale2 = np.full((J, 2), S_PRIOR * S_PRIOR)
+    if n >= 1:
+        hist_t[1] = T[-1]
+        hist[1][ok[-1]] = P[-1][ok[-1]]
+        have[ok[-1]] = 1
+    if n >= 2:
+        hist_t[0] = T[-2]
+        both = ok[-1] & ok[-2]
+        hist[0][both] = P[-2][both]
+        have[both] = 2
+    if n < 3:
+        return hist, hist_t, have, scale2
+    h0, h1 = np.diff(T)[:-1], np.diff(T)[1:]
+    ratio = np.where(h0 > 0, h1 / np.where(h0 > 0, h0, 1.0), 0.0)
+    rho = P[2:] - (P[1:-1] + ratio[:, None, None] * (P[1:-1] - P[:-2]))      # (n-2, J, 3), NaN where missing
+    for k in range(J):
+        if nbr[k, 0] < 0:
+            continue
+        e = rho[:, k].copy()
+        for i in range(nbr.shape[1]):
+            if nbr[k, i] >= 0:
+                e -= nbw[k, i] * rho[:, nbr[k, i]]
+        seen = np.isfinite(e).all(axis=1)
+        if seen.sum() < 3:
+            continue
+        e, Pk = e[seen], P[2:, k][seen]
+        depth = np.linalg.norm(Pk, axis=1)
+        ray = Pk / np.maximum(depth, 1e-9)[:, None]
+        z = np.clip(depth, Z_MIN, Z_MAX) / Z_REF
+        ax = (e * ray).sum(axis=1)
+        lat = np.maximum((e * e).sum(axis=1) - ax * ax, 0.0)
+        u = np.sqrt((ax * ax / z ** 4 + lat / z ** 2) / 3.0)
+        # never below the prior: a few first frames of a person standing still are no measure of the
+        # motion to come (they only raise it, for a far or noisy body)
+        scale2[k, 0] = max(float(np.median(u)) / MEDIAN, S_PRIOR) ** 2
+        if nbr[k, 1] < 0:
+            # along the bone at the frame before (as _radial), beyond the centripetal pull of its turn
+            p = nbr[k, 0]
+            b = (P[1:-1, k] - P[1:-1, p])[seen]
+            length = np.maximum(np.linalg.norm(b, axis=1), 1e-6)
+            bh = b / length[:, None]
+            d = b - (P[:-2, k] - P[:-2, p])[seen]
+            along = (d * bh).sum(axis=1)
+            turn2 = np.maximum((d * d).sum(axis=1) - along ** 2, 0.0) * ratio[seen] ** 2
+            cos2 = (bh * ray).sum(axis=1) ** 2
+            radial = (e * bh).sum(axis=1) + turn2 / length
+            u = np.abs(radial) / np.sqrt(cos2 * z ** 4 + (1.0 - cos2) * z ** 2)
+            good = np.isfinite(u)
+            if good.sum() >= 3:
+                scale2[k, 1] = max(float(np.median(u[good])) / MEDIAN_1D, S_MIN) ** 2
+        else:
+            # its bones' length changes from frame to frame (as _length_change), to the joints between two
+            changes = []
+            for n in nbr[k]:
+                if n < 0 or nbr[n, 1] < 0:
+                    continue
+                a = P[1:, k] - P[1:, n]
+                now = np.linalg.norm(a, axis=1)
+                mid = 0.5 * (P[1:, k] + P[1:, n])
+                depth = np.linalg.norm(mid, axis=1)
+                cos2 = ((a * mid).sum(axis=1) / np.maximum(now * depth, 1e-9)) ** 2
+                zm = np.clip(depth, Z_MIN, Z_MAX) / Z_REF
+                change = now - np.linalg.norm(P[:-1, k] - P[:-1, n], axis=1)
+                changes.append(np.abs(change) / np.sqrt(cos2 * zm ** 4 + (1.0 - cos2) * zm ** 2))
+            u = np.concatenate(changes) if changes else np.zeros(0)
+            u = u[np.isfinite(u)]
+            if len(u) >= 3:
+                scale2[k, 1] = max(float(np.median(u)) / MEDIAN_1D, S_MIN) ** 2
+    return hist, hist_t, have, scale2
+
+
+class CalibrationJumps:
+    """The jump test over a body's calibration frames, before its model exists (online, frame by frame):
+    each frame with at least three judged-before departures behind it (MIN_CALIBRATION frames) is judged
+    by `jump_step` itself, the plan from the bone lengths measured so far (median) and the state from the
+    accepted frames so far (initial_state: the noise scale is theirs). A joint that jumped is put back
+    where its neighbours' motion takes it, in the frame published and in the frame calibration measures
+    the bones on (a spike in the first frames neither reaches the game nor the body's lengths)."""
+
+    def __init__(self, layout, alpha, floor, frames):
+        J = layout.n_joints
+        self.layout, self.alpha, self.floor, self.frames = layout, float(alpha), float(floor), float(frames)
+        self.run = np.zeros(J, np.int64)         # kept between frames and handed to the kernel (jump_step)
+        self.e_last = np.zeros((J, 3))
+        self._scratch = (np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 2)), np.zeros(J),
+                         np.zeros((J, MAX_NEIGHBOURS + 1)), np.zeros(J), np.zeros(J, np.bool_))
+        self.jumped = np.zeros(J, np.bool_)
+
+    def judge(self, P_before, T_before, P, ok, t):
+        """Whether any joint of P (J, 3; NaN where not ok) at time t jumped against the accepted frames
+        P_before (n, J, 3) at T_before (n,); P is rewritten there, self.jumped marks them."""
+        from .model import measured_bone_lengths
+        self.jumped[:] = False
+        if len(P_before) < MIN_CALIBRATION:
+            self.run[:] = 0
+            return False
+        nbr, w, nlen = (_read_only(a) for a in jump_plan(self.layout, measured_bone_lengths(
+            self.layout, P_before, min_frames=3)))
+        hist, hist_t, have, scale2 = initial_state(P_before, T_before, nbr, w)
+        X = np.where(ok[:, None], P, 0.0)
+        rho, e, ray, thr, r2, lr2, gain, judged = self._scratch
+        any_jump = jump_step(X, np.ascontiguousarray(ok), float(t), nbr, w, nlen, hist, hist_t, have, scale2,
+                             self.run, self.e_last, rho, e, ray, thr, r2, lr2, gain, judged, self.jumped, self.alpha,
+                             self.floor, self.frames)
+        P[ok] = X[ok]
+        return any_jump
+
+
+def _read_only(a):
+    """A read-only view: the online kernel's plan arrays are read-only, so jump_step is called with the
+    one type it is compiled for (dynamics.warm)."""
+    v = np.ascontiguousarray(a).view()
+    v.flags.writeable = False
+    return v
+
+
 @njit(cache=True, inline="always")
-def _r2(v0, v1, v2, a0, a1, a2, t_ax, t_lat):
-    """Squared size of v against the thresholds along the unit ray a and across it."""
+def _r2(v0, v1, v2, a0, a1, a2, t_ax2, t_lat2):
+    """Squared size of v against the squared thresholds along the unit ray a and across it."""
     ax = v0 * a0 + v1 * a1 + v2 * a2
     lat = max(v0 * v0 + v1 * v1 + v2 * v2 - ax * ax, 0.0)
-    return ax * ax / (t_ax * t_ax) + lat / (t_lat * t_lat)
+    return ax * ax / t_ax2 + lat / t_lat2
+
+
+@njit(cache=True, inline="always")
+def _radial(hist, k, p, e0, e1, e2, a0, a1, a2, ratio):
+    """(along, proj, depth factor, b0, b1, b2) of joint k on one bone from its parent p: the part of its
+    departure e along the bone (b, at the last frame) beyond the centripetal pull of the bone's turn over
+    the last frame (inward, |its change across itself|^2 / length), e's projection on b, and the noise's
+    depth factor along b (the ray a: axial (z/Z_REF)^2, lateral z/Z_REF, without z). A zero bone: b = 0."""
+    b0, b1, b2 = hist[1, k, 0] - hist[1, p, 0], hist[1, k, 1] - hist[1, p, 1], hist[1, k, 2] - hist[1, p, 2]
+    length = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    if length <= 1e-6:
+        return 0.0, 0.0, 1.0, 0.0, 0.0, 0.0
+    b0, b1, b2 = b0 / length, b1 / length, b2 / length
+    d0 = b0 * length - (hist[0, k, 0] - hist[0, p, 0])
+    d1 = b1 * length - (hist[0, k, 1] - hist[0, p, 1])
+    d2 = b2 * length - (hist[0, k, 2] - hist[0, p, 2])
+    along = d0 * b0 + d1 * b1 + d2 * b2
+    turn2 = max(d0 * d0 + d1 * d1 + d2 * d2 - along * along, 0.0) * ratio * ratio
+    proj = e0 * b0 + e1 * b1 + e2 * b2
+    cos2 = (b0 * a0 + b1 * a1 + b2 * a2) ** 2
+    return proj + turn2 / length, proj, cos2, b0, b1, b2
+
+
+@njit(cache=True, inline="always")
+def _length_change(P, hist, k, n):
+    """(change, f2) of the bone between joints k and n: its length now less its accepted length at the
+    last frame (a rigid bone turning keeps it), and the square of the noise's depth factor along it at its
+    middle (axial (z/Z_REF)^2, lateral z/Z_REF). Two square roots, no more: it runs for every bone."""
+    a0, a1, a2 = P[k, 0] - P[n, 0], P[k, 1] - P[n, 1], P[k, 2] - P[n, 2]
+    now2 = a0 * a0 + a1 * a1 + a2 * a2
+    b0, b1, b2 = hist[1, k, 0] - hist[1, n, 0], hist[1, k, 1] - hist[1, n, 1], hist[1, k, 2] - hist[1, n, 2]
+    m0, m1, m2 = P[k, 0] + P[n, 0], P[k, 1] + P[n, 1], P[k, 2] + P[n, 2]     # twice the middle
+    depth2 = m0 * m0 + m1 * m1 + m2 * m2
+    cos2 = (a0 * m0 + a1 * m1 + a2 * m2) ** 2 / (now2 * depth2) if now2 > 1e-18 and depth2 > 1e-18 else 0.0
+    z2 = min(4.0 * Z_MAX * Z_MAX, max(4.0 * Z_MIN * Z_MIN, depth2)) / (4.0 * Z_REF * Z_REF)
+    return np.sqrt(now2) - np.sqrt(b0 * b0 + b1 * b1 + b2 * b2), cos2 * z2 * z2 + (1.0 - cos2) * z2
+
+
+@njit(cache=True, inline="always")
+def _chained(nbr, ok, have, k, n):
+    """Whether the bone between k and n is judged by its length change: both ends between two bones (a
+    joint on one bone is judged along its bone by _leaf_r2), measured now and at the last frame."""
+    return n >= 0 and nbr[n, 1] >= 0 and nbr[k, 1] >= 0 and ok[n] and have[n] >= 1 and ok[k] and have[k] >= 1
+
+
+@njit(cache=True, inline="always")
+def _leaf_r2(hist, k, p, e0, e1, e2, a0, a1, a2, t_ax2, t_lat2, rscale2, z, ratio, floor):
+    """The departure e of a joint on one bone (head, hand, foot; p its parent) against its thresholds
+    (squared) t_ax2, t_lat2 along and across the ray a. A rigid segment turning about its parent changes its bone's
+    direction, not its length: the departure across the bone is the segment's angular acceleration
+    (real motion's heavy tail: judged at LEAF times the thresholds); the part along it, beyond the
+    centripetal pull of the turn, is the sensor's noise along the bone or a jump: judged at RADIAL times
+    its own running noise scale rscale2 (no motion allowance)."""
+    radial, proj, cos2, b0, b1, b2 = _radial(hist, k, p, e0, e1, e2, a0, a1, a2, ratio)
+    across = _r2(e0 - proj * b0, e1 - proj * b1, e2 - proj * b2, a0, a1, a2, t_ax2, t_lat2) / (LEAF * LEAF)
+    t_r2 = max(RADIAL * RADIAL * rscale2 * (cos2 * z ** 4 + (1.0 - cos2) * z * z), floor * floor)
+    return across + radial * radial / t_r2
 
 
 @njit(cache=True)
@@ -117,15 +318,16 @@ def bone_fit(P, ok, k, e, nbr, nlen):
     return meas, sub
 
 
-@njit(cache=True)
-def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last, rho, e, ray, thr, r2, gain, judged,
-              jumped, alpha, floor, frames):
+@njit(cache=True)          # with its Python wrapper: CalibrationJumps calls it from Python
+def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last, rho, e, ray, thr, r2, lr2, gain,
+              judged, jumped, alpha, floor, frames):
     """One frame. P (J, 3) the measurement (legs un-swapped), ok (J,) its usable joints; P is rewritten
     where a joint jumped (jumped (J,) set there). State kept between frames: hist (2, J, 3) the accepted
     positions of the last two frames at hist_t (2,), have (J,) frames of history per joint (0-2), scale2
-    (J,) the running per-axis noise scale squared at Z_REF, run (J,) frames in a row blamed, e_last (J, 3)
-    the departure at the last blamed frame. Scratch: rho,
-    e (J, 3), ray (J, 3), thr (J, 2), r2, gain (J,), judged (J,). Returns whether any joint jumped."""
+    (J, 2) the running per-axis noise scale squared at Z_REF and that of its bones' length changes (of a
+    joint on one bone: along its bone), run (J,) frames in a row blamed, e_last (J, 3) the departure at the
+    last blamed frame. Scratch: rho, e (J, 3), ray (J, 3), thr (J, 2) (the thresholds,
+    squared), r2, gain (J,), lr2 (J, 5), judged (J,). Returns whether any joint jumped."""
     J = P.shape[0]
     h0 = hist_t[1] - hist_t[0]
     h1 = t - hist_t[1]
@@ -146,38 +348,70 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
                 wsum += nbw[k, i]
         if wsum <= 0.0:
             continue
+        # and the joint's own motion relative to its neighbours over the last frame (u): a chain flexing
+        # fast changes its flexion's speed by a share of that speed within a frame
+        u0, u1, u2 = hist[1, k, 0] - hist[0, k, 0], hist[1, k, 1] - hist[0, k, 1], hist[1, k, 2] - hist[0, k, 2]
         for j in range(3):
             e[k, j] = rho[k, j]
         for i in range(nbr.shape[1]):
             n = nbr[k, i]
             if n >= 0 and ok[n] and have[n] >= 2:
+                w = nbw[k, i] / wsum
                 for j in range(3):
-                    e[k, j] -= nbw[k, i] / wsum * rho[n, j]
-        # the joint's own motion relative to its neighbours over the last frame: a chain flexing fast
-        # changes its flexion's speed by a share of that speed within a frame
-        m2 = 0.0
-        for j in range(3):
-            u = hist[1, k, j] - hist[0, k, j]
-            for i in range(nbr.shape[1]):
-                n = nbr[k, i]
-                if n >= 0 and ok[n] and have[n] >= 2:
-                    u -= nbw[k, i] / wsum * (hist[1, n, j] - hist[0, n, j])
-            m2 += (MOTION * ratio * u) ** 2
+                    e[k, j] -= w * rho[n, j]
+                u0 -= w * (hist[1, n, 0] - hist[0, n, 0])
+                u1 -= w * (hist[1, n, 1] - hist[0, n, 1])
+                u2 -= w * (hist[1, n, 2] - hist[0, n, 2])
+        m2 = (MOTION * ratio) ** 2 * (u0 * u0 + u1 * u1 + u2 * u2)
         z = np.sqrt(P[k, 0] ** 2 + P[k, 1] ** 2 + P[k, 2] ** 2)
         for j in range(3):
             ray[k, j] = P[k, j] / z if z > 0 else (1.0 if j == 2 else 0.0)
         z = min(Z_MAX, max(Z_MIN, z)) / Z_REF
-        s2 = alpha * alpha * scale2[k]
-        thr[k, 0] = max(np.sqrt(s2 * z ** 4 + m2), floor)
-        thr[k, 1] = max(np.sqrt(s2 * z * z + m2), floor)
+        s2 = alpha * alpha * scale2[k, 0]
+        thr[k, 0] = max(s2 * z ** 4 + m2, floor * floor)     # squared, as _r2 takes them
+        thr[k, 1] = max(s2 * z * z + m2, floor * floor)
         r2[k] = _r2(e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], thr[k, 0], thr[k, 1])
+        if nbr[k, 1] < 0:
+            r2[k] = _leaf_r2(hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2],
+                             thr[k, 0], thr[k, 1], scale2[k, 1], z, ratio, floor)
         judged[k] = True
+    # a joint between two bones: the lengthening of its bones to other such joints is evidence too (bones
+    # do not grow; a turn keeps a bone's length); a bone measured shorter may be a limb folding out of
+    # the sensor's view (an occlusion's collapse, dynamics.occlusion's to judge: putting its joints back
+    # would hide the fold from it), so shortening is not counted. Each bone once (from its lower index
+    # end), against RADIAL times its ends' running noise scales of length changes, which it feeds (a
+    # median tracker fed every frame: a jump moves it one step as any frame does); lr2[k, 0] the sum over
+    # k's bones, lr2[k, 1 + i] the bone to nbr[k, i]
+    for k in range(J):
+        for i in range(lr2.shape[1]):
+            lr2[k, i] = 0.0
+    for k in range(J):
+        for i in range(nbr.shape[1]):
+            n = nbr[k, i]
+            if n > k and _chained(nbr, ok, have, k, n):
+                change, f2 = _length_change(P, hist, k, n)
+                t2 = max(RADIAL * RADIAL * 0.5 * (scale2[k, 1] + scale2[n, 1]) * f2, floor * floor)
+                term = max(change, 0.0) ** 2 / t2
+                lr2[k, 0] += term
+                lr2[k, 1 + i] = term
+                lr2[n, 0] += term
+                for m in range(nbr.shape[1]):
+                    if nbr[n, m] == k:
+                        lr2[n, 1 + m] = term
+                c2 = change * change
+                for x in (k, n):
+                    grow = c2 > MEDIAN_1D * MEDIAN_1D * scale2[x, 1] * f2
+                    scale2[x, 1] = max(scale2[x, 1] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
+    for k in range(J):
+        if judged[k]:
+            r2[k] += lr2[k, 0]
     # evidence over the neighbourhood: what taking k out explains (its own residual, and its share of its
-    # judged neighbours' residuals, which it enters with their weight for it)
+    # judged neighbours' residuals, which it enters with their weight for it, and the length change of
+    # the bone it shares with them)
     any_jump = False
     for k in range(J):
         gain[k] = -1.0
-        if not judged[k] or r2[k] <= (1.0 if nbr[k, 1] >= 0 else LEAF * LEAF):
+        if not judged[k] or r2[k] <= 1.0:
             continue
         g = r2[k]
         for i in range(nbr.shape[1]):
@@ -192,8 +426,8 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
                     if x == k:
                         wn = nbw[n, m]
             wn /= wsum
-            g += r2[n] - _r2(e[n, 0] + wn * e[k, 0], e[n, 1] + wn * e[k, 1], e[n, 2] + wn * e[k, 2], ray[n, 0],
-                             ray[n, 1], ray[n, 2], thr[n, 0], thr[n, 1])
+            g += r2[n] - lr2[n, 0] - _r2(e[n, 0] + wn * e[k, 0], e[n, 1] + wn * e[k, 1], e[n, 2] + wn * e[k, 2],
+                                         ray[n, 0], ray[n, 1], ray[n, 2], thr[n, 0], thr[n, 1]) + lr2[k, 1 + i]
         gain[k] = g
     for k in range(J):
         best = gain[k] > 0.0
@@ -236,10 +470,17 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
                 clean = False
         if not clean:
             continue
-        z = min(Z_MAX, max(Z_MIN, np.sqrt(P[k, 0] ** 2 + P[k, 1] ** 2 + P[k, 2] ** 2))) / Z_REF
-        u = np.sqrt(_r2(e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], z * z, z) / 3.0)
-        scale = np.sqrt(scale2[k]) * np.exp(STEP if u > MEDIAN * np.sqrt(scale2[k]) else -STEP)
-        scale2[k] = max(scale, S_MIN) ** 2
+        # (squared throughout, the step a constant factor: no root or exponential per joint)
+        z = min(Z_MAX, max(Z_MIN, P[k, 0] * ray[k, 0] + P[k, 1] * ray[k, 1] + P[k, 2] * ray[k, 2])) / Z_REF
+        z2 = z * z
+        grow = _r2(e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], z2 * z2, z2) / 3.0 > \
+            MEDIAN * MEDIAN * scale2[k, 0]
+        scale2[k, 0] = max(scale2[k, 0] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
+        if nbr[k, 1] < 0:       # a joint on one bone: the noise along its bone
+            radial, proj, cos2, b0, b1, b2 = _radial(hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2], ray[k, 0],
+                                                     ray[k, 1], ray[k, 2], ratio)
+            grow = radial * radial > MEDIAN_1D * MEDIAN_1D * scale2[k, 1] * (cos2 * z2 * z2 + (1.0 - cos2) * z2)
+            scale2[k, 1] = max(scale2[k, 1] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
     for k in range(J):
         if jumped[k]:
             for j in range(3):
@@ -269,14 +510,14 @@ def jumps_recording(P, OK, T, nbr, nbw, nlen, alpha, floor, frames, JUMPED, DEPA
     hist = np.zeros((2, J, 3))
     hist_t = np.zeros(2)
     have = np.zeros(J, np.int64)
-    scale2 = np.full(J, S_PRIOR * S_PRIOR)
+    scale2 = np.full((J, 2), S_PRIOR * S_PRIOR)
     run = np.zeros(J, np.int64)
     e_last = np.zeros((J, 3))
     rho, e, ray = np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3))
-    thr, r2, gain = np.zeros((J, 2)), np.zeros(J), np.zeros(J)
+    thr, r2, lr2, gain = np.zeros((J, 2)), np.zeros(J), np.zeros((J, MAX_NEIGHBOURS + 1)), np.zeros(J)
     judged = np.zeros(J, np.bool_)
     for f in range(F):
         jump_step(P[f], OK[f], T[f], nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last, rho, e, ray, thr, r2,
-                  gain, judged, JUMPED[f], alpha, floor, frames)
+                  lr2, gain, judged, JUMPED[f], alpha, floor, frames)
         for k in range(J):
             DEPART[f, k] = r2[k] if judged[k] else 0.0
