@@ -98,3 +98,23 @@ def test_cases_are_reproducible_and_the_cli_computes_the_same(shared_data):
     assert any("worst mixed-entering" in line for line in report(agg, methods))
     changes = [line for line in compare(agg, agg, methods)[2:] if not line.startswith(a.half + ",")]
     assert changes and all(set(line[21:].split()) <= {"+0.00", "-0.00", "-"} for line in changes)
+
+
+def test_an_arm_collapsing_as_the_kernel_starts_is_never_worse_than_measured():
+    """Sweep case mixed-entering#1 of seed 7 (CMU 60_10, a salsa at 4.4 m, the body entering at 1.6 s):
+    the left arm collapses toward the torso from the last calibration frame, so the kernel's first frame
+    blames a shrunk forearm with no earlier frame to hold it from. It was held at the model's rest pose
+    (the hand 35-50 cm off for 15 frames, 2.6 x the measurement's error); it must stay within 5 cm of
+    the measurement's error on every frame of the collapse, and within 1 cm of it on average."""
+    truths = Truths()
+    if not truths.paths:
+        pytest.skip("no shared CMU clips")
+    family = next(f for f in FAMILIES if f.name == "mixed-entering")
+    case = make_sweep_case(truths, family, 1, seed=7)
+    collapse = next(ev for ev in case.corruption.events if ev.kind == OCCLUSION)
+    assert collapse.start == case.mix.first + 7 and collapse.mode == "collapse"    # the case as described
+    frames = runners({}, {}, ("online",)).run(case)["online"][0]
+    span, arm = slice(collapse.start, collapse.stop), list(collapse.joints)
+    err = np.linalg.norm(frames[span][:, arm] - case.truth[span][:, arm], axis=2).mean(axis=1)
+    raw = np.linalg.norm(case.corruption.positions[span][:, arm] - case.truth[span][:, arm], axis=2).mean(axis=1)
+    assert (err <= raw + 0.05).all() and err.mean() <= raw.mean() + 0.01, np.round(np.c_[err, raw], 3).tolist()
