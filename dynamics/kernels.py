@@ -13,7 +13,7 @@ from numba import njit, types
 
 from .dofs import idx_q, idx_v, root_component, swap_root
 from .numba_cache import INLINED, configure
-from .rotations import axis_angle_to_rot, quat_to_rot
+from .rotations import axis_angle_to_rot, axis_angle_rot, quat_to_rot
 
 configure()
 
@@ -43,18 +43,6 @@ def _joint_placement(axis, E_tree, r_tree, theta, E, r):
 
 
 @njit(cache=True, **INLINED)
-def _X_motion(E, r, m, out):
-    """out = X m for a motion vector: w' = E w, v' = E (v - r x w)."""
-    w0, w1, w2 = m[0], m[1], m[2]
-    v0 = m[3] - (r[1] * w2 - r[2] * w1)
-    v1 = m[4] - (r[2] * w0 - r[0] * w2)
-    v2 = m[5] - (r[0] * w1 - r[1] * w0)
-    for k in range(3):
-        out[k] = E[k, 0] * w0 + E[k, 1] * w1 + E[k, 2] * w2
-        out[3 + k] = E[k, 0] * v0 + E[k, 1] * v1 + E[k, 2] * v2
-
-
-@njit(cache=True, **INLINED)
 def _XT_force_add(E, r, f, out):
     """out += X^T f for a force vector: f' = E^T f, n' = E^T n + r x f'."""
     n0 = E[0, 0] * f[0] + E[1, 0] * f[1] + E[2, 0] * f[2]
@@ -72,36 +60,36 @@ def _XT_force_add(E, r, f, out):
 
 
 @njit(cache=True, **INLINED)
-def _XT_inertia_X_add(E, r, Ia, T, out):
-    """out += X^T Ia X for X = [E 0; -E rx E] and a symmetric Ia = [A B; B^T C] (articulated or composite
-    inertia to the parent frame; T 6x6 scratch). Rotate the blocks, A' = E^T A E, B' = E^T B E,
+def _XT_inertia_X_add(E, r, Ia, bi, T, out, po):
+    """out[po] += X^T Ia[bi] X for body bi's X = [E 0; -E rx E] (E = E[bi], r = r[bi]) and a symmetric
+    Ia[bi] = [A B; B^T C] (articulated or composite inertia to the parent frame; T 6x6 scratch). Rotate the blocks, A' = E^T A E, B' = E^T B E,
     C' = E^T C E, then shift by r: C'' = C', B'' = B' + rx C', A'' = A' + rx B'^T - B'' rx. The diagonal
     blocks are computed on and above the diagonal and mirrored, so the result stays exactly symmetric."""
     # T[0:3, 0:3] = A E, T[0:3, 3:6] = B E, T[3:6, 3:6] = C E
     for i in range(3):
         for j in range(3):
-            e0, e1, e2 = E[0, j], E[1, j], E[2, j]
-            T[i, j] = Ia[i, 0] * e0 + Ia[i, 1] * e1 + Ia[i, 2] * e2
-            T[i, 3 + j] = Ia[i, 3] * e0 + Ia[i, 4] * e1 + Ia[i, 5] * e2
-            T[3 + i, 3 + j] = Ia[3 + i, 3] * e0 + Ia[3 + i, 4] * e1 + Ia[3 + i, 5] * e2
+            e0, e1, e2 = E[bi, 0, j], E[bi, 1, j], E[bi, 2, j]
+            T[i, j] = Ia[bi, i, 0] * e0 + Ia[bi, i, 1] * e1 + Ia[bi, i, 2] * e2
+            T[i, 3 + j] = Ia[bi, i, 3] * e0 + Ia[bi, i, 4] * e1 + Ia[bi, i, 5] * e2
+            T[3 + i, 3 + j] = Ia[bi, 3 + i, 3] * e0 + Ia[bi, 3 + i, 4] * e1 + Ia[bi, 3 + i, 5] * e2
     # T[3:6, 0:3] = B'; then A' and C' in place, upper triangles (column j of A E is read before written)
     for i in range(3):
         for j in range(3):
-            T[3 + i, j] = E[0, i] * T[0, 3 + j] + E[1, i] * T[1, 3 + j] + E[2, i] * T[2, 3 + j]
+            T[3 + i, j] = E[bi, 0, i] * T[0, 3 + j] + E[bi, 1, i] * T[1, 3 + j] + E[bi, 2, i] * T[2, 3 + j]
     for j in range(3):
-        a0 = E[0, 0] * T[0, j] + E[1, 0] * T[1, j] + E[2, 0] * T[2, j]
-        a1 = E[0, 1] * T[0, j] + E[1, 1] * T[1, j] + E[2, 1] * T[2, j]
-        a2 = E[0, 2] * T[0, j] + E[1, 2] * T[1, j] + E[2, 2] * T[2, j]
-        c0 = E[0, 0] * T[3, 3 + j] + E[1, 0] * T[4, 3 + j] + E[2, 0] * T[5, 3 + j]
-        c1 = E[0, 1] * T[3, 3 + j] + E[1, 1] * T[4, 3 + j] + E[2, 1] * T[5, 3 + j]
-        c2 = E[0, 2] * T[3, 3 + j] + E[1, 2] * T[4, 3 + j] + E[2, 2] * T[5, 3 + j]
+        a0 = E[bi, 0, 0] * T[0, j] + E[bi, 1, 0] * T[1, j] + E[bi, 2, 0] * T[2, j]
+        a1 = E[bi, 0, 1] * T[0, j] + E[bi, 1, 1] * T[1, j] + E[bi, 2, 1] * T[2, j]
+        a2 = E[bi, 0, 2] * T[0, j] + E[bi, 1, 2] * T[1, j] + E[bi, 2, 2] * T[2, j]
+        c0 = E[bi, 0, 0] * T[3, 3 + j] + E[bi, 1, 0] * T[4, 3 + j] + E[bi, 2, 0] * T[5, 3 + j]
+        c1 = E[bi, 0, 1] * T[3, 3 + j] + E[bi, 1, 1] * T[4, 3 + j] + E[bi, 2, 1] * T[5, 3 + j]
+        c2 = E[bi, 0, 2] * T[3, 3 + j] + E[bi, 1, 2] * T[4, 3 + j] + E[bi, 2, 2] * T[5, 3 + j]
         T[0, j], T[1, j], T[2, j] = a0, a1, a2
         T[3, 3 + j], T[4, 3 + j], T[5, 3 + j] = c0, c1, c2
     for j in range(3):   # mirror the upper triangles of A' and C'
         for i in range(j + 1, 3):
             T[i, j] = T[j, i]
             T[3 + i, 3 + j] = T[3 + j, 3 + i]
-    r0, r1, r2 = r[0], r[1], r[2]
+    r0, r1, r2 = r[bi, 0], r[bi, 1], r[bi, 2]
     # B'' = B' + r x (columns of C'), into T[0:3, 3:6] (B E is no longer needed)
     for j in range(3):
         c0, c1, c2 = T[3, 3 + j], T[4, 3 + j], T[5, 3 + j]
@@ -126,88 +114,137 @@ def _XT_inertia_X_add(E, r, Ia, T, out):
             else:
                 yr = y0 * r1 - y1 * r0
             x = T[i, j] + rb - yr
-            out[i, j] += x
+            out[po, i, j] += x
             if j != i:
-                out[j, i] += x
+                out[po, j, i] += x
     for i in range(3):
         for j in range(3):
             x = T[i, 3 + j]
-            out[i, 3 + j] += x
-            out[3 + j, i] += x
+            out[po, i, 3 + j] += x
+            out[po, 3 + j, i] += x
         for j in range(i, 3):
             x = T[3 + i, 3 + j]
-            out[3 + i, 3 + j] += x
+            out[po, 3 + i, 3 + j] += x
             if j != i:
-                out[3 + j, 3 + i] += x
-
-
-@njit(cache=True, inline="always")
-def _I_times(I, m, out):
-    for k in range(6):
-        out[k] = (I[k, 0] * m[0] + I[k, 1] * m[1] + I[k, 2] * m[2]
-                  + I[k, 3] * m[3] + I[k, 4] * m[4] + I[k, 5] * m[5])
-
-
-@njit(cache=True, inline="always")
-def _crf_add(v, h, out):
-    """out += v x* h (spatial force cross product)."""
-    w0, w1, w2, l0, l1, l2 = v[0], v[1], v[2], v[3], v[4], v[5]
-    n0, n1, n2, f0, f1, f2 = h[0], h[1], h[2], h[3], h[4], h[5]
-    out[0] += w1 * n2 - w2 * n1 + l1 * f2 - l2 * f1
-    out[1] += w2 * n0 - w0 * n2 + l2 * f0 - l0 * f2
-    out[2] += w0 * n1 - w1 * n0 + l0 * f1 - l1 * f0
-    out[3] += w1 * f2 - w2 * f1
-    out[4] += w2 * f0 - w0 * f2
-    out[5] += w0 * f1 - w1 * f0
-
-
-@njit(cache=True, inline="always")
-def _joint_velocity(E, r, s, qd, v_parent, v, c):
-    """Revolute joint, forward pass: v = X v_parent + vJ, c = v x vJ, with vJ = S qd (S = [s; 0])."""
-    _X_motion(E, r, v_parent, v)
-    s0, s1, s2 = s[0], s[1], s[2]
-    w0, w1, w2, l0, l1, l2 = v[0], v[1], v[2], v[3], v[4], v[5]
-    c[0] = qd * (w1 * s2 - w2 * s1)
-    c[1] = qd * (w2 * s0 - w0 * s2)
-    c[2] = qd * (w0 * s1 - w1 * s0)
-    c[3] = qd * (l1 * s2 - l2 * s1)
-    c[4] = qd * (l2 * s0 - l0 * s2)
-    c[5] = qd * (l0 * s1 - l1 * s0)
-    v[0] += s0 * qd
-    v[1] += s1 * qd
-    v[2] += s2 * qd
+                out[po, 3 + j, 3 + i] += x
 
 
 @njit(cache=True, **INLINED)
-def _bias_acceleration(E, r, a_parent, c, a):
-    """a = X a_parent + c: a body's acceleration before its own joint's (FDab.m's a')."""
-    _X_motion(E, r, a_parent, a)
-    for k in range(6):
-        a[k] += c[k]
+def _I_times(I, i, m, mi):
+    """I[i] m[mi] (a 6x6 inertia times a spatial vector), as six scalars."""
+    m0, m1, m2, m3, m4, m5 = m[mi, 0], m[mi, 1], m[mi, 2], m[mi, 3], m[mi, 4], m[mi, 5]
+    return (I[i, 0, 0] * m0 + I[i, 0, 1] * m1 + I[i, 0, 2] * m2 + I[i, 0, 3] * m3 + I[i, 0, 4] * m4 + I[i, 0, 5] * m5,
+            I[i, 1, 0] * m0 + I[i, 1, 1] * m1 + I[i, 1, 2] * m2 + I[i, 1, 3] * m3 + I[i, 1, 4] * m4 + I[i, 1, 5] * m5,
+            I[i, 2, 0] * m0 + I[i, 2, 1] * m1 + I[i, 2, 2] * m2 + I[i, 2, 3] * m3 + I[i, 2, 4] * m4 + I[i, 2, 5] * m5,
+            I[i, 3, 0] * m0 + I[i, 3, 1] * m1 + I[i, 3, 2] * m2 + I[i, 3, 3] * m3 + I[i, 3, 4] * m4 + I[i, 3, 5] * m5,
+            I[i, 4, 0] * m0 + I[i, 4, 1] * m1 + I[i, 4, 2] * m2 + I[i, 4, 3] * m3 + I[i, 4, 4] * m4 + I[i, 4, 5] * m5,
+            I[i, 5, 0] * m0 + I[i, 5, 1] * m1 + I[i, 5, 2] * m2 + I[i, 5, 3] * m3 + I[i, 5, 4] * m4 + I[i, 5, 5] * m5)
 
 
 @njit(cache=True, **INLINED)
-def _add_joint_acceleration(s, qdd, a):
-    """a += S qdd for a revolute joint S = [s; 0]."""
-    a[0] += s[0] * qdd
-    a[1] += s[1] * qdd
-    a[2] += s[2] * qdd
+def _crf_add(v, i, h0, h1, h2, h3, h4, h5, out):
+    """out[i] += v[i] x* h (spatial force cross product)."""
+    w0, w1, w2, l0, l1, l2 = v[i, 0], v[i, 1], v[i, 2], v[i, 3], v[i, 4], v[i, 5]
+    out[i, 0] += w1 * h2 - w2 * h1 + l1 * h5 - l2 * h4
+    out[i, 1] += w2 * h0 - w0 * h2 + l2 * h3 - l0 * h5
+    out[i, 2] += w0 * h1 - w1 * h0 + l0 * h4 - l1 * h3
+    out[i, 3] += w1 * h5 - w2 * h4
+    out[i, 4] += w2 * h3 - w0 * h5
+    out[i, 5] += w0 * h4 - w1 * h3
 
 
-@njit(cache=True, inline="always")
-def _prescribed_acceleration(E, r, s, a_parent, c, qdd, a):
-    """a = X a_parent + c + S qdd for a joint whose qdd is given: RNEA's forward pass, and the prescribed
+@njit(cache=True, **INLINED)
+def _X_motion(E, r, i, m, mi, out):
+    """out[i] = X m[mi] for a motion vector and body i's placement X = (E[i], r[i]): w' = E w,
+    v' = E (v - r x w)."""
+    w0, w1, w2 = m[mi, 0], m[mi, 1], m[mi, 2]
+    v0 = m[mi, 3] - (r[i, 1] * w2 - r[i, 2] * w1)
+    v1 = m[mi, 4] - (r[i, 2] * w0 - r[i, 0] * w2)
+    v2 = m[mi, 5] - (r[i, 0] * w1 - r[i, 1] * w0)
+    for k in range(3):
+        out[i, k] = E[i, k, 0] * w0 + E[i, k, 1] * w1 + E[i, k, 2] * w2
+        out[i, 3 + k] = E[i, k, 0] * v0 + E[i, k, 1] * v1 + E[i, k, 2] * v2
+
+
+@njit(cache=True, **INLINED)
+def _XT_force_add_at(E, r, i, f, out, p):
+    """out[p] += X_i^T f[i]: _XT_force_add on rows of whole arrays."""
+    n0 = E[i, 0, 0] * f[i, 0] + E[i, 1, 0] * f[i, 1] + E[i, 2, 0] * f[i, 2]
+    n1 = E[i, 0, 1] * f[i, 0] + E[i, 1, 1] * f[i, 1] + E[i, 2, 1] * f[i, 2]
+    n2 = E[i, 0, 2] * f[i, 0] + E[i, 1, 2] * f[i, 1] + E[i, 2, 2] * f[i, 2]
+    g0 = E[i, 0, 0] * f[i, 3] + E[i, 1, 0] * f[i, 4] + E[i, 2, 0] * f[i, 5]
+    g1 = E[i, 0, 1] * f[i, 3] + E[i, 1, 1] * f[i, 4] + E[i, 2, 1] * f[i, 5]
+    g2 = E[i, 0, 2] * f[i, 3] + E[i, 1, 2] * f[i, 4] + E[i, 2, 2] * f[i, 5]
+    out[p, 0] += n0 + r[i, 1] * g2 - r[i, 2] * g1
+    out[p, 1] += n1 + r[i, 2] * g0 - r[i, 0] * g2
+    out[p, 2] += n2 + r[i, 0] * g1 - r[i, 1] * g0
+    out[p, 3] += g0
+    out[p, 4] += g1
+    out[p, 5] += g2
+
+
+@njit(cache=True, **INLINED)
+def _joint_placement_at(axis, E_tree, r_tree, theta, E, r, i):
+    """_joint_placement of body i on whole arrays: E[i] = rot(axis[i], theta)^T E_tree[i], r[i] = r_tree[i]."""
+    a00, a10, a20, a01, a11, a21, a02, a12, a22 = axis_angle_rot(axis[i, 0], axis[i, 1], axis[i, 2],
+                                                                        np.cos(theta), np.sin(theta))
+    for j in range(3):
+        b0, b1, b2 = E_tree[i, 0, j], E_tree[i, 1, j], E_tree[i, 2, j]
+        E[i, 0, j] = a00 * b0 + a01 * b1 + a02 * b2
+        E[i, 1, j] = a10 * b0 + a11 * b1 + a12 * b2
+        E[i, 2, j] = a20 * b0 + a21 * b1 + a22 * b2
+    r[i, 0], r[i, 1], r[i, 2] = r_tree[i, 0], r_tree[i, 1], r_tree[i, 2]
+
+
+@njit(cache=True, **INLINED)
+def _joint_velocity(E, r, axis, qd, vb, p, i, c):
+    """Revolute joint i, forward pass: vb[i] = X vb[p] + vJ, c[i] = vb[i] x vJ, with vJ = S qd (S = [s; 0])."""
+    _X_motion(E, r, i, vb, p, vb)
+    s0, s1, s2 = axis[i, 0], axis[i, 1], axis[i, 2]
+    w0, w1, w2, l0, l1, l2 = vb[i, 0], vb[i, 1], vb[i, 2], vb[i, 3], vb[i, 4], vb[i, 5]
+    c[i, 0] = qd * (w1 * s2 - w2 * s1)
+    c[i, 1] = qd * (w2 * s0 - w0 * s2)
+    c[i, 2] = qd * (w0 * s1 - w1 * s0)
+    c[i, 3] = qd * (l1 * s2 - l2 * s1)
+    c[i, 4] = qd * (l2 * s0 - l0 * s2)
+    c[i, 5] = qd * (l0 * s1 - l1 * s0)
+    vb[i, 0] += s0 * qd
+    vb[i, 1] += s1 * qd
+    vb[i, 2] += s2 * qd
+
+
+@njit(cache=True, **INLINED)
+def _bias_acceleration(E, r, ab, p, i, c):
+    """ab[i] = X ab[p] + c[i]: a body's acceleration before its own joint's (FDab.m's a')."""
+    _X_motion(E, r, i, ab, p, ab)
+    for k in range(6):
+        ab[i, k] += c[i, k]
+
+
+@njit(cache=True, **INLINED)
+def _add_joint_acceleration(axis, i, qdd, ab):
+    """ab[i] += S qdd for the revolute joint i, S = [axis[i]; 0]."""
+    ab[i, 0] += axis[i, 0] * qdd
+    ab[i, 1] += axis[i, 1] * qdd
+    ab[i, 2] += axis[i, 2] * qdd
+
+
+@njit(cache=True, **INLINED)
+def _prescribed_acceleration(E, r, axis, ab, p, i, c, qdd):
+    """ab[i] = X ab[p] + c[i] + S qdd for a joint whose qdd is given: RNEA's forward pass, and the prescribed
     bodies of hybrid ABA. ABA's last pass is the same step with qdd solved in between (_joint_acceleration)."""
-    _bias_acceleration(E, r, a_parent, c, a)
-    _add_joint_acceleration(s, qdd, a)
+    _bias_acceleration(E, r, ab, p, i, c)
+    _add_joint_acceleration(axis, i, qdd, ab)
 
 
-@njit(cache=True, inline="always")
-def _joint_acceleration(E, r, s, a_parent, c, U, u, d, a):
-    """ABA's last pass for a revolute joint: a' = X a_parent + c, qdd = (u - U.a') / d, a = a' + S qdd."""
-    _bias_acceleration(E, r, a_parent, c, a)
-    qdd = (u - (U[0] * a[0] + U[1] * a[1] + U[2] * a[2] + U[3] * a[3] + U[4] * a[4] + U[5] * a[5])) / d
-    _add_joint_acceleration(s, qdd, a)
+@njit(cache=True, **INLINED)
+def _joint_acceleration(E, r, axis, ab, p, i, c, U, u, d):
+    """ABA's last pass for the revolute joint i: a' = X ab[p] + c[i], qdd = (u - U[i].a') / d,
+    ab[i] = a' + S qdd; returns qdd."""
+    _bias_acceleration(E, r, ab, p, i, c)
+    qdd = (u - (U[i, 0] * ab[i, 0] + U[i, 1] * ab[i, 1] + U[i, 2] * ab[i, 2] + U[i, 3] * ab[i, 3]
+                + U[i, 4] * ab[i, 4] + U[i, 5] * ab[i, 5])) / d
+    _add_joint_acceleration(axis, i, qdd, ab)
     return qdd
 
 
@@ -222,42 +259,46 @@ def _root_motion(q, v, a, g, E, r, v0, a0):
         a0[3 + k] -= E[k, 0] * g[0] + E[k, 1] * g[1] + E[k, 2] * g[2]
 
 
-@njit(cache=True, inline="always")
-def _articulated_init(I, v, h, IA, pA):
-    """ABA's first pass for one body: IA = I, pA = v x* I v (h scratch; both zero for a massless link)."""
+@njit(cache=True, **INLINED)
+def _articulated_init(I, vb, IA, pA, i):
+    """ABA's first pass for body i: IA[i] = I[i], pA[i] = v x* I v (both zero for a massless link)."""
     for j in range(6):
-        pA[j] = 0.0
+        pA[i, j] = 0.0
         for k in range(6):
-            IA[j, k] = I[j, k]
-    if I[3, 3] != 0.0:
-        _I_times(I, v, h)
-        _crf_add(v, h, pA)
+            IA[i, j, k] = I[i, j, k]
+    if I[i, 3, 3] != 0.0:
+        h0, h1, h2, h3, h4, h5 = _I_times(I, i, vb, i)
+        _crf_add(vb, i, h0, h1, h2, h3, h4, h5, pA)
 
 
-@njit(cache=True, inline="always")
-def _joint_projection(s, tau, IA, pA, U):
-    """U = IA S, and returns (d = S^T U, u = tau - S^T pA) for a revolute joint S = [s; 0]."""
-    s0, s1, s2 = s[0], s[1], s[2]
+@njit(cache=True, **INLINED)
+def _joint_projection(axis, tau, IA, pA, U, i):
+    """U[i] = IA[i] S, and returns (d = S^T U, u = tau - S^T pA[i]) for the revolute joint i, S = [axis[i]; 0]."""
+    s0, s1, s2 = axis[i, 0], axis[i, 1], axis[i, 2]
     for k in range(6):
-        U[k] = IA[k, 0] * s0 + IA[k, 1] * s1 + IA[k, 2] * s2
-    return s0 * U[0] + s1 * U[1] + s2 * U[2], tau - (s0 * pA[0] + s1 * pA[1] + s2 * pA[2])
+        U[i, k] = IA[i, k, 0] * s0 + IA[i, k, 1] * s1 + IA[i, k, 2] * s2
+    return s0 * U[i, 0] + s1 * U[i, 1] + s2 * U[i, 2], tau - (s0 * pA[i, 0] + s1 * pA[i, 1] + s2 * pA[i, 2])
 
 
-@njit(cache=True, inline="always")
-def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, h, IA_parent, pA_parent):
-    """Ia = IA - U U^T / d, pa = pA + Ia c + U u / d (both in place), then added to the parent's:
-    IA_p += X^T Ia X, pA_p += X^T pa (FDab.m's backward pass)."""
+@njit(cache=True, **INLINED)
+def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, i, p):
+    """Ia = IA[i] - U U^T / d, pa = pA[i] + Ia c + U u / d (both in place), then added to the parent's:
+    IA[p] += X^T Ia X, pA[p] += X^T pa (FDab.m's backward pass)."""
     inv_d = 1.0 / d
     for j in range(6):   # symmetric: on and above the diagonal, mirrored
         for k in range(j, 6):
-            x = IA[j, k] - U[j] * U[k] * inv_d
-            IA[j, k] = x
-            IA[k, j] = x
-    _I_times(IA, c, h)
-    for k in range(6):
-        pA[k] += h[k] + U[k] * u * inv_d
-    _XT_inertia_X_add(E, r, IA, T, IA_parent)
-    _XT_force_add(E, r, pA, pA_parent)
+            x = IA[i, j, k] - U[i, j] * U[i, k] * inv_d
+            IA[i, j, k] = x
+            IA[i, k, j] = x
+    h0, h1, h2, h3, h4, h5 = _I_times(IA, i, c, i)
+    pA[i, 0] += h0 + U[i, 0] * u * inv_d
+    pA[i, 1] += h1 + U[i, 1] * u * inv_d
+    pA[i, 2] += h2 + U[i, 2] * u * inv_d
+    pA[i, 3] += h3 + U[i, 3] * u * inv_d
+    pA[i, 4] += h4 + U[i, 4] * u * inv_d
+    pA[i, 5] += h5 + U[i, 5] * u * inv_d
+    _XT_inertia_X_add(E, r, IA, i, T, IA, p)
+    _XT_force_add_at(E, r, i, pA, pA, p)
 
 
 @njit(cache=True)
@@ -268,21 +309,21 @@ def rnea(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau):
     _root_motion(q, v, a, g, E[0], r[0], vb[0], ab[0])
     for i in range(nb):
         if i > 0:
-            _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
+            _joint_placement_at(axis, E_tree, r_tree, q[idx_q(i)], E, r, i)
             p = parent[i]
-            _joint_velocity(E[i], r[i], axis[i], v[idx_v(i)], vb[p], vb[i], h)   # h = c
-            _prescribed_acceleration(E[i], r[i], axis[i], ab[p], h, a[idx_v(i)], ab[i])
+            _joint_velocity(E, r, axis, v[idx_v(i)], vb, p, i, fb)     # fb[i] = c until the force is known
+            _prescribed_acceleration(E, r, axis, ab, p, i, fb, a[idx_v(i)])
         if I[i, 3, 3] == 0.0:   # the massless links between a bone's two revolutes
             for k in range(6):
                 fb[i, k] = 0.0
             continue
-        _I_times(I[i], ab[i], fb[i])
-        _I_times(I[i], vb[i], h)
-        _crf_add(vb[i], h, fb[i])
+        fb[i, 0], fb[i, 1], fb[i, 2], fb[i, 3], fb[i, 4], fb[i, 5] = _I_times(I, i, ab, i)
+        h0, h1, h2, h3, h4, h5 = _I_times(I, i, vb, i)
+        _crf_add(vb, i, h0, h1, h2, h3, h4, h5, fb)
     # backward pass: tau = S^T f, f_parent += X^T f, leaves to root
     for i in range(nb - 1, 0, -1):
         tau[idx_v(i)] = axis[i, 0] * fb[i, 0] + axis[i, 1] * fb[i, 1] + axis[i, 2] * fb[i, 2]
-        _XT_force_add(E[i], r[i], fb[i], fb[parent[i]])
+        _XT_force_add_at(E, r, i, fb, fb, parent[i])
     swap_root(fb[0], tau)
     return tau
 
@@ -299,14 +340,13 @@ def aba(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d
         for k in range(6):
             c[i, k] = 0.0
         if i > 0:
-            _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
-            _joint_velocity(E[i], r[i], axis[i], v[idx_v(i)], vb[parent[i]], vb[i], c[i])
-        _articulated_init(I[i], vb[i], h, IA[i], pA[i])
+            _joint_placement_at(axis, E_tree, r_tree, q[idx_q(i)], E, r, i)
+            _joint_velocity(E, r, axis, v[idx_v(i)], vb, parent[i], i, c)
+        _articulated_init(I, vb, IA, pA, i)
     # backward pass: U, d, u, and IA, pA carried to the parent, leaves to root
     for i in range(nb - 1, 0, -1):
-        d[i], u[i] = _joint_projection(axis[i], tau[idx_v(i)], IA[i], pA[i], U[i])
-        _articulated_to_parent(E[i], r[i], c[i], U[i], u[i], d[i], IA[i], pA[i], T, h, IA[parent[i]],
-                               pA[parent[i]])
+        d[i], u[i] = _joint_projection(axis, tau[idx_v(i)], IA, pA, U, i)
+        _articulated_to_parent(E, r, c, U, u[i], d[i], IA, pA, T, i, parent[i])
     # root: IA0 a0 = f0 - pA0 with f0 the applied root wrench, a0 its total acceleration (gravity folded)
     swap_root(tau, h)
     for k in range(6):
@@ -317,7 +357,7 @@ def aba(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d
         qdd[k] += E[0, k, 0] * g[0] + E[0, k, 1] * g[1] + E[0, k, 2] * g[2]
     # forward pass: qdd and a, root to leaves
     for i in range(1, nb):
-        qdd[idx_v(i)] = _joint_acceleration(E[i], r[i], axis[i], ab[parent[i]], c[i], U[i], u[i], d[i], ab[i])
+        qdd[idx_v(i)] = _joint_acceleration(E, r, axis, ab, parent[i], i, c, U, u[i], d[i])
     return qdd
 
 
@@ -351,7 +391,7 @@ def placements(parent, axis, E_tree, r_tree, q, E, r, oR, op):
     """Xup of every body, and its placement in the world (oR: body -> world rotation, op: origin)."""
     _root_placement(q, E[0], r[0])
     for i in range(1, parent.shape[0]):
-        _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
+        _joint_placement_at(axis, E_tree, r_tree, q[idx_q(i)], E, r, i)
     _world_placements(parent, E, r, oR, op)
 
 
@@ -397,14 +437,14 @@ def crba(parent, axis, E_tree, r_tree, I, q, E, r, IC, T, h, M):
     nb = parent.shape[0]
     _root_placement(q, E[0], r[0])
     for i in range(1, nb):
-        _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
+        _joint_placement_at(axis, E_tree, r_tree, q[idx_q(i)], E, r, i)
     # composite inertias IC, leaves to root
     for i in range(nb):
         for j in range(6):
             for k in range(6):
                 IC[i, j, k] = I[i, j, k]
     for i in range(nb - 1, 0, -1):
-        _XT_inertia_X_add(E[i], r[i], IC[i], T, IC[parent[i]])
+        _XT_inertia_X_add(E, r, IC, i, T, IC, parent[i])
     # M = S^T IC S: the root block, then each joint's column up its path to the root
     for a in range(6):
         for b in range(6):
@@ -468,7 +508,7 @@ def momentum(parent, axis, E_tree, r_tree, I, body_mass, body_com, q, v, E, r, o
     placements(parent, axis, E_tree, r_tree, q, E, r, oR, op)
     swap_root(v, vb[0])
     for i in range(1, parent.shape[0]):
-        _X_motion(E[i], r[i], vb[parent[i]], vb[i])
+        _X_motion(E, r, i, vb, parent[i], vb)
         for k in range(3):
             vb[i, k] += axis[i, k] * v[idx_v(i)]
     for k in range(9):
@@ -476,7 +516,7 @@ def momentum(parent, axis, E_tree, r_tree, I, body_mass, body_com, q, v, E, r, o
     energy = 0.0
     total = 0.0
     for i in range(parent.shape[0]):
-        _I_times(I[i], vb[i], h)
+        h[0], h[1], h[2], h[3], h[4], h[5] = _I_times(I, i, vb, i)
         for k in range(6):
             energy += 0.5 * vb[i, k] * h[k]
         # body -> world: f_w = oR f, n_w = oR n + op x f_w
@@ -603,26 +643,25 @@ def aba_hybrid(parent, axis, E_tree, r_tree, I, q, v, a, tau, sim, g, E, r, vb, 
         qdd[k] = a[k]
     # forward pass: Xup, v, c; a of the prescribed bodies, IA = I and pA of the simulated ones
     for i in range(1, nb):
-        _joint_placement(axis[i], E_tree[i], r_tree[i], q[idx_q(i)], E[i], r[i])
+        _joint_placement_at(axis, E_tree, r_tree, q[idx_q(i)], E, r, i)
         p = parent[i]
-        _joint_velocity(E[i], r[i], axis[i], v[idx_v(i)], vb[p], vb[i], c[i])
+        _joint_velocity(E, r, axis, v[idx_v(i)], vb, p, i, c)
         if sim[i]:
-            _articulated_init(I[i], vb[i], h, IA[i], pA[i])
+            _articulated_init(I, vb, IA, pA, i)
         else:
             qdd[idx_v(i)] = a[idx_v(i)]
-            _prescribed_acceleration(E[i], r[i], axis[i], ab[p], c[i], a[idx_v(i)], ab[i])
+            _prescribed_acceleration(E, r, axis, ab, p, i, c, a[idx_v(i)])
     # backward pass: U, d, u within the simulated sub-trees, IA and pA carried to simulated parents only
     for i in range(nb - 1, 0, -1):
         if not sim[i]:
             continue
-        d[i], u[i] = _joint_projection(axis[i], tau[idx_v(i)], IA[i], pA[i], U[i])
+        d[i], u[i] = _joint_projection(axis, tau[idx_v(i)], IA, pA, U, i)
         p = parent[i]
         if p > 0 and sim[p]:
-            _articulated_to_parent(E[i], r[i], c[i], U[i], u[i], d[i], IA[i], pA[i], T, h, IA[p], pA[p])
+            _articulated_to_parent(E, r, c, U, u[i], d[i], IA, pA, T, i, p)
     # forward pass: qdd and a of the simulated bodies from their (prescribed or simulated) parents
     for i in range(1, nb):
         if not sim[i]:
             continue
-        qdd[idx_v(i)] = _joint_acceleration(E[i], r[i], axis[i], ab[parent[i]], c[i], U[i], u[i], d[i],
-                                            ab[i])
+        qdd[idx_v(i)] = _joint_acceleration(E, r, axis, ab, parent[i], i, c, U, u[i], d[i])
     return qdd
