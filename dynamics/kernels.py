@@ -130,27 +130,24 @@ def _XT_inertia_X_add(E, r, Ia, bi, T, out, po):
 
 
 @njit(cache=True, **INLINED)
-def _I_times(I, i, m, mi):
-    """I[i] m[mi] (a 6x6 inertia times a spatial vector), as six scalars."""
-    m0, m1, m2, m3, m4, m5 = m[mi, 0], m[mi, 1], m[mi, 2], m[mi, 3], m[mi, 4], m[mi, 5]
-    return (I[i, 0, 0] * m0 + I[i, 0, 1] * m1 + I[i, 0, 2] * m2 + I[i, 0, 3] * m3 + I[i, 0, 4] * m4 + I[i, 0, 5] * m5,
-            I[i, 1, 0] * m0 + I[i, 1, 1] * m1 + I[i, 1, 2] * m2 + I[i, 1, 3] * m3 + I[i, 1, 4] * m4 + I[i, 1, 5] * m5,
-            I[i, 2, 0] * m0 + I[i, 2, 1] * m1 + I[i, 2, 2] * m2 + I[i, 2, 3] * m3 + I[i, 2, 4] * m4 + I[i, 2, 5] * m5,
-            I[i, 3, 0] * m0 + I[i, 3, 1] * m1 + I[i, 3, 2] * m2 + I[i, 3, 3] * m3 + I[i, 3, 4] * m4 + I[i, 3, 5] * m5,
-            I[i, 4, 0] * m0 + I[i, 4, 1] * m1 + I[i, 4, 2] * m2 + I[i, 4, 3] * m3 + I[i, 4, 4] * m4 + I[i, 4, 5] * m5,
-            I[i, 5, 0] * m0 + I[i, 5, 1] * m1 + I[i, 5, 2] * m2 + I[i, 5, 3] * m3 + I[i, 5, 4] * m4 + I[i, 5, 5] * m5)
+def _I_times(I, i, m, mi, out):
+    """out = I[i] m[mi]: a 6x6 inertia times a spatial vector."""
+    for k in range(6):
+        out[k] = (I[i, k, 0] * m[mi, 0] + I[i, k, 1] * m[mi, 1] + I[i, k, 2] * m[mi, 2]
+                  + I[i, k, 3] * m[mi, 3] + I[i, k, 4] * m[mi, 4] + I[i, k, 5] * m[mi, 5])
 
 
 @njit(cache=True, **INLINED)
-def _crf_add(v, i, h0, h1, h2, h3, h4, h5, out):
+def _crf_add(v, i, h, out):
     """out[i] += v[i] x* h (spatial force cross product)."""
     w0, w1, w2, l0, l1, l2 = v[i, 0], v[i, 1], v[i, 2], v[i, 3], v[i, 4], v[i, 5]
-    out[i, 0] += w1 * h2 - w2 * h1 + l1 * h5 - l2 * h4
-    out[i, 1] += w2 * h0 - w0 * h2 + l2 * h3 - l0 * h5
-    out[i, 2] += w0 * h1 - w1 * h0 + l0 * h4 - l1 * h3
-    out[i, 3] += w1 * h5 - w2 * h4
-    out[i, 4] += w2 * h3 - w0 * h5
-    out[i, 5] += w0 * h4 - w1 * h3
+    n0, n1, n2, f0, f1, f2 = h[0], h[1], h[2], h[3], h[4], h[5]
+    out[i, 0] += w1 * n2 - w2 * n1 + l1 * f2 - l2 * f1
+    out[i, 1] += w2 * n0 - w0 * n2 + l2 * f0 - l0 * f2
+    out[i, 2] += w0 * n1 - w1 * n0 + l0 * f1 - l1 * f0
+    out[i, 3] += w1 * f2 - w2 * f1
+    out[i, 4] += w2 * f0 - w0 * f2
+    out[i, 5] += w0 * f1 - w1 * f0
 
 
 @njit(cache=True, **INLINED)
@@ -260,15 +257,16 @@ def _root_motion(q, v, a, g, E, r, v0, a0):
 
 
 @njit(cache=True, **INLINED)
-def _articulated_init(I, vb, IA, pA, i):
-    """ABA's first pass for body i: IA[i] = I[i], pA[i] = v x* I v (both zero for a massless link)."""
+def _articulated_init(I, vb, h, IA, pA, i):
+    """ABA's first pass for body i: IA[i] = I[i], pA[i] = v x* I v (h scratch; both zero for a massless
+    link)."""
     for j in range(6):
         pA[i, j] = 0.0
         for k in range(6):
             IA[i, j, k] = I[i, j, k]
     if I[i, 3, 3] != 0.0:
-        h0, h1, h2, h3, h4, h5 = _I_times(I, i, vb, i)
-        _crf_add(vb, i, h0, h1, h2, h3, h4, h5, pA)
+        _I_times(I, i, vb, i, h)
+        _crf_add(vb, i, h, pA)
 
 
 @njit(cache=True, **INLINED)
@@ -281,22 +279,18 @@ def _joint_projection(axis, tau, IA, pA, U, i):
 
 
 @njit(cache=True, **INLINED)
-def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, i, p):
+def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, h, i, p):
     """Ia = IA[i] - U U^T / d, pa = pA[i] + Ia c + U u / d (both in place), then added to the parent's:
-    IA[p] += X^T Ia X, pA[p] += X^T pa (FDab.m's backward pass)."""
+    IA[p] += X^T Ia X, pA[p] += X^T pa (FDab.m's backward pass; T and h scratch)."""
     inv_d = 1.0 / d
     for j in range(6):   # symmetric: on and above the diagonal, mirrored
         for k in range(j, 6):
             x = IA[i, j, k] - U[i, j] * U[i, k] * inv_d
             IA[i, j, k] = x
             IA[i, k, j] = x
-    h0, h1, h2, h3, h4, h5 = _I_times(IA, i, c, i)
-    pA[i, 0] += h0 + U[i, 0] * u * inv_d
-    pA[i, 1] += h1 + U[i, 1] * u * inv_d
-    pA[i, 2] += h2 + U[i, 2] * u * inv_d
-    pA[i, 3] += h3 + U[i, 3] * u * inv_d
-    pA[i, 4] += h4 + U[i, 4] * u * inv_d
-    pA[i, 5] += h5 + U[i, 5] * u * inv_d
+    _I_times(IA, i, c, i, h)
+    for k in range(6):
+        pA[i, k] += h[k] + U[i, k] * u * inv_d
     _XT_inertia_X_add(E, r, IA, i, T, IA, p)
     _XT_force_add_at(E, r, i, pA, pA, p)
 
@@ -317,9 +311,11 @@ def rnea(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau):
             for k in range(6):
                 fb[i, k] = 0.0
             continue
-        fb[i, 0], fb[i, 1], fb[i, 2], fb[i, 3], fb[i, 4], fb[i, 5] = _I_times(I, i, ab, i)
-        h0, h1, h2, h3, h4, h5 = _I_times(I, i, vb, i)
-        _crf_add(vb, i, h0, h1, h2, h3, h4, h5, fb)
+        _I_times(I, i, ab, i, h)
+        for k in range(6):
+            fb[i, k] = h[k]
+        _I_times(I, i, vb, i, h)
+        _crf_add(vb, i, h, fb)
     # backward pass: tau = S^T f, f_parent += X^T f, leaves to root
     for i in range(nb - 1, 0, -1):
         tau[idx_v(i)] = axis[i, 0] * fb[i, 0] + axis[i, 1] * fb[i, 1] + axis[i, 2] * fb[i, 2]
@@ -342,11 +338,11 @@ def aba(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, pA, U, d
         if i > 0:
             _joint_placement_at(axis, E_tree, r_tree, q[idx_q(i)], E, r, i)
             _joint_velocity(E, r, axis, v[idx_v(i)], vb, parent[i], i, c)
-        _articulated_init(I, vb, IA, pA, i)
+        _articulated_init(I, vb, h, IA, pA, i)
     # backward pass: U, d, u, and IA, pA carried to the parent, leaves to root
     for i in range(nb - 1, 0, -1):
         d[i], u[i] = _joint_projection(axis, tau[idx_v(i)], IA, pA, U, i)
-        _articulated_to_parent(E, r, c, U, u[i], d[i], IA, pA, T, i, parent[i])
+        _articulated_to_parent(E, r, c, U, u[i], d[i], IA, pA, T, h, i, parent[i])
     # root: IA0 a0 = f0 - pA0 with f0 the applied root wrench, a0 its total acceleration (gravity folded)
     swap_root(tau, h)
     for k in range(6):
@@ -516,7 +512,7 @@ def momentum(parent, axis, E_tree, r_tree, I, body_mass, body_com, q, v, E, r, o
     energy = 0.0
     total = 0.0
     for i in range(parent.shape[0]):
-        h[0], h[1], h[2], h[3], h[4], h[5] = _I_times(I, i, vb, i)
+        _I_times(I, i, vb, i, h)
         for k in range(6):
             energy += 0.5 * vb[i, k] * h[k]
         # body -> world: f_w = oR f, n_w = oR n + op x f_w
@@ -647,7 +643,7 @@ def aba_hybrid(parent, axis, E_tree, r_tree, I, q, v, a, tau, sim, g, E, r, vb, 
         p = parent[i]
         _joint_velocity(E, r, axis, v[idx_v(i)], vb, p, i, c)
         if sim[i]:
-            _articulated_init(I, vb, IA, pA, i)
+            _articulated_init(I, vb, h, IA, pA, i)
         else:
             qdd[idx_v(i)] = a[idx_v(i)]
             _prescribed_acceleration(E, r, axis, ab, p, i, c, a[idx_v(i)])
@@ -658,7 +654,7 @@ def aba_hybrid(parent, axis, E_tree, r_tree, I, q, v, a, tau, sim, g, E, r, vb, 
         d[i], u[i] = _joint_projection(axis, tau[idx_v(i)], IA, pA, U, i)
         p = parent[i]
         if p > 0 and sim[p]:
-            _articulated_to_parent(E, r, c, U, u[i], d[i], IA, pA, T, i, p)
+            _articulated_to_parent(E, r, c, U, u[i], d[i], IA, pA, T, h, i, p)
     # forward pass: qdd and a of the simulated bodies from their (prescribed or simulated) parents
     for i in range(1, nb):
         if not sim[i]:
