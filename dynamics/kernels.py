@@ -7,6 +7,10 @@ d = S^T U, u = tau - S^T pA. Spatial vectors are [angular; linear]. Body 0 is a 
 tau follow Pinocchio (`dynamics.dofs`); bodies i >= 1 are revolute about axis[i] with one DOF at
 q[idx_q(i)], v[idx_v(i)]. Nothing here allocates; nothing checks its input: the checked entry points are
 `*_checked` below, called by `dynamics.api`.
+
+The per-body helpers take whole arrays and the rows to use (body i, its parent p), not views such as
+`E[i]`: so each is compiled once and inlined by LLVM (numba_cache.INLINED) with no reference counting of a
+view per call, instead of being copied and typed again at every call site by numba's inliner.
 """
 import numpy as np
 from numba import njit, types
@@ -32,7 +36,8 @@ def _root_placement(q, E, r):
 
 @njit(cache=True, inline="always")
 def _joint_placement(axis, E_tree, r_tree, theta, E, r):
-    """Xup = XJ(theta) * Xtree for a revolute joint: E = rot(axis, theta)^T E_tree, r = r_tree."""
+    """Xup = XJ(theta) * Xtree for a revolute joint: E = rot(axis, theta)^T E_tree, r = r_tree (on views,
+    for online_step's forward kinematics; the kernels here use _joint_placement_at)."""
     a00, a10, a20, a01, a11, a21, a02, a12, a22 = axis_angle_to_rot(axis, np.cos(theta), np.sin(theta))
     for j in range(3):
         b0, b1, b2 = E_tree[0, j], E_tree[1, j], E_tree[2, j]
