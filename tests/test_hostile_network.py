@@ -69,6 +69,9 @@ def test_daemon_recorder_and_watch_under_a_hostile_peer(tmp_path):
         procs.append(bad)
         assert "hostile_started" in bad.stdout.readline()
         time.sleep(12.0)
+        deadline = time.monotonic() + 30      # and until the daemon has published a few laps under attack
+        while len(reference.seqs) < 250 and time.monotonic() < deadline:
+            time.sleep(0.1)
         bad.send_signal(signal.SIGTERM)
         sent = json.loads(bad.communicate(timeout=20)[0].splitlines()[-1])["sent"]
         assert daemon.poll() is None and rec.poll() is None and watch.poll() is None
