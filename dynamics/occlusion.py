@@ -306,8 +306,11 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             k = limb_joint[i, 0]
             first = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2) * \
                 (1.0 - sh_mean[i, 0] / sh_w[i])
+        # (n and the flag as plain int64 and bool: numba compiles a helper once per literal value it is
+        # called with, and once more for n's literal 0 seen before its loop is typed)
         if shrunk and shrink <= SHRINK_ALONE and not _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok,
-                                                               1.0 - shrink, sigma, first, n, occl, False):
+                                                               1.0 - shrink, sigma, first, np.int64(n), occl,
+                                                               np.bool_(False)):
             shrunk = False
         shrunk_n[i] = shrunk_n[i] + 1 if shrunk else 0
         if on[i]:
@@ -367,7 +370,7 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             # blended with the measured direction while the shrink is small
             trust = 1.0 if kind[i] == 1 else min(1.0, max(0.0, (shrink - SHRINK_SOME) / (SHRINK_FULL - SHRINK_SOME)))
             if kind[i] == 2 and _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, 1.0 - shrink, sigma,
-                                          first, n, occl, True):
+                                          first, np.int64(n), occl, np.bool_(True)):
                 n = 0                       # pushed back out: nothing left to predict
             for m in range(n):
                 k, ko = limb_joint[i, m], limb_joint[o, m]

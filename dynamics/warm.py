@@ -34,6 +34,7 @@ from .ik import ik_frame
 from .jumps import jump_step
 from .layouts import get_layout
 from .model import Data, body_model
+from .orientation import orient_frame
 
 # progress(group number from 1, number of groups, group name, seconds it took or None when it starts)
 Progress = Callable[[int, int, str, "float | None"], None]
@@ -83,9 +84,9 @@ def _body_kernel(layout):
     online_state._new_body_kernel.compile((numba.int64[::1], numba.int64[:, ::1]))     # addresses, shapes
 
 
-def _orientation(layout):
-    """Orientation.measured (calibration frames; the publish stage computes them afterwards), for its
-    arrays: with it orient_frame, which the publish stage calls too."""
+def _orient_measured(layout):
+    """Orientation.measured (the calibration frames' orientations; the publish stage computes them
+    afterwards), for its arrays: it finds orient_frame and the IK's root frame compiled."""
     from .orientation import Orientation, orient_measured
 
     o, t = Orientation(layout), numba.typeof
@@ -112,18 +113,21 @@ def _ik_parts(layout):
     _quat_from_rot.compile((_M2, _V, _V))
 
 
-# in order of priority (longest first, the ones others wait for early), as two processes take them
+# what the online step links, in order of priority (longest first, the ones others wait for early), as
+# two processes take them
 _PARTS = (
     Unit("aba_hybrid", "forward dynamics", (), _kernel(
         kernels.aba_hybrid, *_MODEL, "q_sim", "v_sim", "a_m", "tau2", "simb", "g", "E", "r", "vb", "c", "IA", "pA",
         "U", "dd", "u", "ab", "T", "h6", "qdd")),
     Unit("ik parts", "inverse kinematics", (), _ik_parts),
     Unit("ik_frame", "inverse kinematics", ("ik parts",), _kernel(ik_frame, *_IK_ARGS)),
-    Unit("orientation", "body model", ("ik parts",), _orientation),
-    Unit("body kernel", "body model", (), _body_kernel),
+    # the bone orientations' frame, for publish's arrays (Orientation.measured's are of the same types)
+    Unit("orient_frame", "publishing", (), _kernel(
+        orient_frame, "orient_order", "lparent", "orient_ref", "orient_R", "joints_out", "orient_O", "orient",
+        "orient")),
     Unit("rnea", "inverse dynamics", (), _kernel(
         kernels.rnea, *_MODEL, "q_m", "v_m", "a_m", "g", "E", "r", "vb", "ab", "fb", "h6", "tau")),
-    Unit("publish", "publishing", ("orientation",), _stages(("publish", (_TRK,)))),
+    Unit("publish", "publishing", ("orient_frame",), _stages(("publish", (_TRK,)))),
     Unit("learn", "detector", (), _stages(("learn", (_F8, _B1)), ("advance_modes", (_F8,)))),
     # measure's heavy callees, so that the other process can take them meanwhile
     Unit("jumps", "inverse kinematics", (), _kernel(
@@ -136,18 +140,26 @@ _PARTS = (
     Unit("simulate", "forward dynamics", ("aba_hybrid", "rnea"), _stages(("simulate", (_F8, _B1)))),
     Unit("measured_torques", "inverse dynamics", ("rnea",), _stages(("measured_torques", (_B1,)))),
     Unit("detect", "detector", (), _stages(("detect", (_B1,)), ("attribute", (_F8,)))),
-    Unit("placements", "body model", (), _placements),
     Unit("point_repair", "detector", ("ik_frame",), _stages(("point_repair", ()))),
     Unit("blend", "publishing", (), _stages(("blend", (_F8,)))),
 )
+# what only the calibration needs (the body kernel's constructor, Orientation.measured, kernels.placements):
+# after the step in the list, so that the step, the last and largest, starts as soon as what it links is
+# there, and the second process compiles these meanwhile instead of waiting for the step
+_CALIBRATION = (
+    Unit("body kernel", "body model", (), _body_kernel),
+    Unit("orient_measured", "body model", ("ik parts", "orient_frame"), _orient_measured),
+    Unit("placements", "body model", (), _placements),
+)
 UNITS = _PARTS + (
-    # the check's person calibrated (a few hundredths of a second once its kernels are there), then the
-    # step, which loads every stage from the cache and links them; both here, where the check runs (the
-    # step is the last and largest: loading it back from the cache would cost more than a wait)
-    Unit("calibration", "online step", ("body kernel", "orientation", "placements"),
-         lambda layout: _calibrated(layout), main=True),
-    Unit("step", "online step", tuple(u.name for u in _PARTS if u.group != "body model"),
+    # the step, which loads every stage from the cache and links them, here, where the check runs (it is
+    # the largest: loading it back from the cache would cost more than a wait); then the check's person
+    # calibrated (a few hundredths of a second once its kernels are there)
+    Unit("step", "online step", tuple(u.name for u in _PARTS),
          lambda layout: K.step.compile((online_state.kernel_type(), _P, _TRK, _F8)), main=True),
+) + _CALIBRATION + (
+    Unit("calibration", "online step", tuple(u.name for u in _CALIBRATION), lambda layout: _calibrated(layout),
+         main=True),
 )
 
 
