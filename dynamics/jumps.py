@@ -53,7 +53,7 @@ calibration frames are judged too (CalibrationJumps), and the kernel starts from
 import numpy as np
 from numba import njit
 
-from .numba_cache import configure
+from .numba_cache import INLINED, configure
 
 configure()
 
@@ -236,7 +236,7 @@ def _read_only(a):
     return v
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, **INLINED)
 def _r2(v0, v1, v2, a0, a1, a2, t_ax2, t_lat2):
     """Squared size of v against the squared thresholds along the unit ray a and across it."""
     ax = v0 * a0 + v1 * a1 + v2 * a2
@@ -244,7 +244,7 @@ def _r2(v0, v1, v2, a0, a1, a2, t_ax2, t_lat2):
     return ax * ax / t_ax2 + lat / t_lat2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, **INLINED)
 def _radial(hist, k, p, e0, e1, e2, a0, a1, a2, ratio):
     """(along, proj, depth factor, b0, b1, b2) of joint k on one bone from its parent p: the part of its
     departure e along the bone (b, at the last frame) beyond the centripetal pull of the bone's turn over
@@ -265,7 +265,7 @@ def _radial(hist, k, p, e0, e1, e2, a0, a1, a2, ratio):
     return proj + turn2 / length, proj, cos2, b0, b1, b2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, **INLINED)
 def _length_change(P, hist, k, n):
     """(change, f2) of the bone between joints k and n: its length now less its accepted length at the
     last frame (a rigid bone turning keeps it), and the square of the noise's depth factor along it at its
@@ -280,14 +280,14 @@ def _length_change(P, hist, k, n):
     return np.sqrt(now2) - np.sqrt(b0 * b0 + b1 * b1 + b2 * b2), cos2 * z2 * z2 + (1.0 - cos2) * z2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, **INLINED)
 def _chained(nbr, ok, have, k, n):
     """Whether the bone between k and n is judged by its length change: both ends between two bones (a
     joint on one bone is judged along its bone by _leaf_r2), measured now and at the last frame."""
     return n >= 0 and nbr[n, 1] >= 0 and nbr[k, 1] >= 0 and ok[n] and have[n] >= 1 and ok[k] and have[k] >= 1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, **INLINED)
 def _leaf_r2(hist, k, p, e0, e1, e2, a0, a1, a2, t_ax2, t_lat2, rscale2, z, ratio, floor):
     """The departure e of a joint on one bone (head, hand, foot; p its parent) against its thresholds
     (squared) t_ax2, t_lat2 along and across the ray a. A rigid segment turning about its parent changes its bone's

@@ -51,6 +51,7 @@ class Unit(NamedTuple):
     after: tuple[str, ...]              # units whose kernels this one's call (and so must find compiled)
     compile: Callable[[str], object]    # given the layout
     main: bool = False                  # only the process that called warm_up may do it
+    second: bool = False                # ... only the other one, while it runs (then the first takes it)
 
 
 def _fields(*names):
@@ -144,12 +145,13 @@ _PARTS = (
     Unit("blend", "publishing", (), _stages(("blend", (_F8,)))),
 )
 # what only the calibration needs (the body kernel's constructor, Orientation.measured, kernels.placements):
-# after the step in the list, so that the step, the last and largest, starts as soon as what it links is
-# there, and the second process compiles these meanwhile instead of waiting for the step
+# after the step in the list and left to the second process, which compiles them while the first compiles
+# the step, the last and largest unit, as soon as what it links is there (a first process that took one
+# of these while it waited could start the step late)
 _CALIBRATION = (
-    Unit("body kernel", "body model", (), _body_kernel),
-    Unit("orient_measured", "body model", ("ik parts", "orient_frame"), _orient_measured),
-    Unit("placements", "body model", (), _placements),
+    Unit("body kernel", "body model", (), _body_kernel, second=True),
+    Unit("orient_measured", "body model", ("ik parts", "orient_frame"), _orient_measured, second=True),
+    Unit("placements", "body model", (), _placements, second=True),
 )
 UNITS = _PARTS + (
     # the step, which loads every stage from the cache and links them, here, where the check runs (it is
@@ -242,9 +244,11 @@ class _Board:
 
 def _next(board: _Board, pending: list[Unit], main: bool, orphans: bool) -> Unit | None:
     """The first pending unit whose dependencies are done that this process (`main`: the one that called
-    warm_up) wins (or, with `orphans`, that the other process claimed but is gone without finishing)."""
+    warm_up) wins (or, with `orphans`, the other process being gone: one it claimed without finishing, and
+    those left to it)."""
     for u in pending:
-        if (main or not u.main) and all(board.done(a) for a in u.after) and \
+        mine = not u.main if not main else orphans or not u.second
+        if mine and all(board.done(a) for a in u.after) and \
                 (board.claim(u.name) or (orphans and not board.done(u.name))):
             return u
     return None
