@@ -67,7 +67,9 @@ def _mul33(a00, a01, a02, a10, a11, a12, a20, a21, a22, b00, b01, b02, b10, b11,
 
 @njit(cache=True, inline="always")
 def _nearest(t, ref):
-    return t + 2.0 * np.pi * np.round((ref - t) / (2.0 * np.pi))
+    # np.rint, not np.round: the same value (half to even), but np.round of a scalar compiles numba's
+    # general round-to-ndigits (two more kernels, a third of a second of the first start)
+    return t + 2.0 * np.pi * np.rint((ref - t) / (2.0 * np.pi))
 
 
 @njit(cache=True, **INLINED)
