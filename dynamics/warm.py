@@ -6,11 +6,12 @@ The work is a list of units, each compiling a few kernels for their exact argume
 from the body kernel's type (dynamics.online_state.kernel_type), so nothing waits for a body to exist.
 The heavy shared callees (hybrid ABA, RNEA, the IK frame) are units of their own that the stages calling
 them wait for, so that no kernel is compiled twice; the online step, which links every stage, comes
-last. With jobs > 1 a second process, started at once, takes units from the same list: each process
-claims the first unit whose dependencies are done (an exclusive file per unit in a scratch folder) and
-compiles it into the shared cache, from which the other process then loads it. Meanwhile this process
-calibrates a synthetic person and, once everything is done, steps it through a Pipeline: the check that
-nothing is left to compile.
+after them, then what only the calibration needs. With jobs > 1 a second process, started at once, takes
+units from the same list: each process claims the first unit whose dependencies are done (an exclusive
+file per unit in a scratch folder) and compiles it into the shared cache, from which the other process
+then loads it; the calibration's kernels are left to the second process while it runs, which compiles
+them while this one compiles the step. Then this process calibrates a synthetic person and steps it
+through a Pipeline: the check that nothing is left to compile.
 """
 from __future__ import annotations
 
