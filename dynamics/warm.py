@@ -6,11 +6,12 @@ The work is a list of units, each compiling a few kernels for their exact argume
 from the body kernel's type (dynamics.online_state.kernel_type), so nothing waits for a body to exist.
 The heavy shared callees (hybrid ABA, RNEA, the IK frame) are units of their own that the stages calling
 them wait for, so that no kernel is compiled twice; the online step, which links every stage, comes
-last. With jobs > 1 a second process, started at once, takes units from the same list: each process
-claims the first unit whose dependencies are done (an exclusive file per unit in a scratch folder) and
-compiles it into the shared cache, from which the other process then loads it. Meanwhile this process
-calibrates a synthetic person and, once everything is done, steps it through a Pipeline: the check that
-nothing is left to compile.
+after them, then what only the calibration needs. With jobs > 1 a second process, started at once, takes
+units from the same list: each process claims the first unit whose dependencies are done (an exclusive
+file per unit in a scratch folder) and compiles it into the shared cache, from which the other process
+then loads it; the calibration's kernels are left to the second process while it runs, which compiles
+them while this one compiles the step. Then this process calibrates a synthetic person and steps it
+through a Pipeline: the check that nothing is left to compile.
 """
 from __future__ import annotations
 
@@ -34,6 +35,7 @@ from .ik import ik_frame
 from .jumps import jump_step
 from .layouts import get_layout
 from .model import Data, body_model
+from .orientation import orient_frame
 
 # progress(group number from 1, number of groups, group name, seconds it took or None when it starts)
 Progress = Callable[[int, int, str, "float | None"], None]
@@ -50,6 +52,7 @@ class Unit(NamedTuple):
     after: tuple[str, ...]              # units whose kernels this one's call (and so must find compiled)
     compile: Callable[[str], object]    # given the layout
     main: bool = False                  # only the process that called warm_up may do it
+    second: bool = False                # ... only the other one, while it runs (then the first takes it)
 
 
 def _fields(*names):
@@ -83,9 +86,9 @@ def _body_kernel(layout):
     online_state._new_body_kernel.compile((numba.int64[::1], numba.int64[:, ::1]))     # addresses, shapes
 
 
-def _orientation(layout):
-    """Orientation.measured (calibration frames; the publish stage computes them afterwards), for its
-    arrays: with it orient_frame, which the publish stage calls too."""
+def _orient_measured(layout):
+    """Orientation.measured (the calibration frames' orientations; the publish stage computes them
+    afterwards), for its arrays: it finds orient_frame and the IK's root frame compiled."""
     from .orientation import Orientation, orient_measured
 
     o, t = Orientation(layout), numba.typeof
@@ -112,42 +115,54 @@ def _ik_parts(layout):
     _quat_from_rot.compile((_M2, _V, _V))
 
 
-# in order of priority (longest first, the ones others wait for early), as two processes take them
+# what the online step links, in order of priority (longest first, the ones others wait for early), as
+# two processes take them
 _PARTS = (
     Unit("aba_hybrid", "forward dynamics", (), _kernel(
         kernels.aba_hybrid, *_MODEL, "q_sim", "v_sim", "a_m", "tau2", "simb", "g", "E", "r", "vb", "c", "IA", "pA",
         "U", "dd", "u", "ab", "T", "h6", "qdd")),
-    Unit("ik parts", "inverse kinematics", (), _ik_parts),
-    Unit("ik_frame", "inverse kinematics", ("ik parts",), _kernel(ik_frame, *_IK_ARGS)),
-    Unit("orientation", "body model", ("ik parts",), _orientation),
-    Unit("body kernel", "body model", (), _body_kernel),
-    Unit("rnea", "inverse dynamics", (), _kernel(
-        kernels.rnea, *_MODEL, "q_m", "v_m", "a_m", "g", "E", "r", "vb", "ab", "fb", "h6", "tau")),
-    Unit("publish", "publishing", ("orientation",), _stages(("publish", (_TRK,)))),
-    Unit("learn", "detector", (), _stages(("learn", (_F8, _B1)), ("advance_modes", (_F8,)))),
-    # measure's heavy callees, so that the other process can take them meanwhile
+    # measure's heavy callees, the longest units after hybrid ABA: measure waits for both
     Unit("jumps", "inverse kinematics", (), _kernel(
         jump_step, "P", "ok", _F8, "jump_nbr", "jump_w", "jump_len", "jump_hist", "jump_t", "jump_have", "jump_scale",
         "jump_run", "jump_e_last", "jump_rho", "jump_e", "jump_ray", "jump_thr", "jump_r2", "jump_lr2", "jump_gain",
         "jump_judged", "jumped", _F8, _F8, _F8)),
     Unit("occlusion", "inverse kinematics", (), _stages(("occlusion", (_F8,)))),
+    Unit("ik parts", "inverse kinematics", (), _ik_parts),
+    Unit("ik_frame", "inverse kinematics", ("ik parts",), _kernel(ik_frame, *_IK_ARGS)),
+    # the bone orientations' frame, for publish's arrays (Orientation.measured's are of the same types)
+    Unit("orient_frame", "publishing", (), _kernel(
+        orient_frame, "orient_order", "lparent", "orient_ref", "orient_R", "joints_out", "orient_O", "orient",
+        "orient")),
+    Unit("rnea", "inverse dynamics", (), _kernel(
+        kernels.rnea, *_MODEL, "q_m", "v_m", "a_m", "g", "E", "r", "vb", "ab", "fb", "h6", "tau")),
+    Unit("publish", "publishing", ("orient_frame",), _stages(("publish", (_TRK,)))),
+    Unit("learn", "detector", (), _stages(("learn", (_F8, _B1)), ("advance_modes", (_F8,)))),
     Unit("measure", "inverse kinematics", ("ik_frame", "jumps", "occlusion"),
          _stages(("sanitise", (_P, _TRK)), ("restart", (_F8,)), ("measure", (_F8,)))),
     Unit("simulate", "forward dynamics", ("aba_hybrid", "rnea"), _stages(("simulate", (_F8, _B1)))),
     Unit("measured_torques", "inverse dynamics", ("rnea",), _stages(("measured_torques", (_B1,)))),
     Unit("detect", "detector", (), _stages(("detect", (_B1,)), ("attribute", (_F8,)))),
-    Unit("placements", "body model", (), _placements),
     Unit("point_repair", "detector", ("ik_frame",), _stages(("point_repair", ()))),
     Unit("blend", "publishing", (), _stages(("blend", (_F8,)))),
 )
+# what only the calibration needs (the body kernel's constructor, Orientation.measured, kernels.placements):
+# after the step in the list and left to the second process, which compiles them while the first compiles
+# the step, the last and largest unit, as soon as what it links is there (a first process that took one
+# of these while it waited could start the step late)
+_CALIBRATION = (
+    Unit("body kernel", "body model", (), _body_kernel, second=True),
+    Unit("orient_measured", "body model", ("ik parts", "orient_frame"), _orient_measured, second=True),
+    Unit("placements", "body model", (), _placements, second=True),
+)
 UNITS = _PARTS + (
-    # the check's person calibrated (a few hundredths of a second once its kernels are there), then the
-    # step, which loads every stage from the cache and links them; both here, where the check runs (the
-    # step is the last and largest: loading it back from the cache would cost more than a wait)
-    Unit("calibration", "online step", ("body kernel", "orientation", "placements"),
-         lambda layout: _calibrated(layout), main=True),
-    Unit("step", "online step", tuple(u.name for u in _PARTS if u.group != "body model"),
+    # the step, which loads every stage from the cache and links them, here, where the check runs (it is
+    # the largest: loading it back from the cache would cost more than a wait); then the check's person
+    # calibrated (a few hundredths of a second once its kernels are there)
+    Unit("step", "online step", tuple(u.name for u in _PARTS),
          lambda layout: K.step.compile((online_state.kernel_type(), _P, _TRK, _F8)), main=True),
+) + _CALIBRATION + (
+    Unit("calibration", "online step", tuple(u.name for u in _CALIBRATION), lambda layout: _calibrated(layout),
+         main=True),
 )
 
 
@@ -230,9 +245,11 @@ class _Board:
 
 def _next(board: _Board, pending: list[Unit], main: bool, orphans: bool) -> Unit | None:
     """The first pending unit whose dependencies are done that this process (`main`: the one that called
-    warm_up) wins (or, with `orphans`, that the other process claimed but is gone without finishing)."""
+    warm_up) wins (or, with `orphans`, the other process being gone: one it claimed without finishing, and
+    those left to it)."""
     for u in pending:
-        if (main or not u.main) and all(board.done(a) for a in u.after) and \
+        mine = not u.main if not main else orphans or not u.second
+        if mine and all(board.done(a) for a in u.after) and \
                 (board.claim(u.name) or (orphans and not board.done(u.name))):
             return u
     return None
