@@ -103,6 +103,9 @@ def test_daemon_recorder_and_watch_under_a_hostile_peer(tmp_path):
         assert "Traceback" not in blob
         for line in blob.splitlines():
             json.loads(line)                              # every log line is one JSON object
-    # watch kept showing the real daemon, and rate-limited its complaints
+    # watch kept showing the real daemon, and rate-limited its complaints: about half of what the peer sends
+    # lands on the frames/status keys watch follows (the rest is info, latest, alive); a loaded machine's
+    # transport may drop some of it, so at least a quarter must have been heard and ignored
     assert watch_out.count("t20: running") > 10
-    assert len(watch_err.splitlines()) < 200 and json.loads(watch_err.splitlines()[-1])["ignored"] > 1000
+    ignored = json.loads(watch_err.splitlines()[-1])["ignored"]
+    assert len(watch_err.splitlines()) < 200 and ignored > 0.25 * sent, (ignored, sent)
