@@ -85,6 +85,58 @@ class CorrectedBody:
     orient: np.ndarray | None = None
     cause: np.ndarray | None = None
     q: np.ndarray | None = None
+    # (float32 block, uint8 block, where): the arrays not yet taken out of a packed body (see `packed`)
+    _packed: tuple | None = field(default=None, init=False, repr=False, compare=False)
+
+    @classmethod
+    def packed(cls, body_id: int, f32: np.ndarray, u8: np.ndarray, track: np.ndarray | None,
+               where: PackedLayout) -> CorrectedBody:
+        """A body whose arrays are parts of two blocks, f32 (float32) and u8 (uint8), laid out as `where`
+        says: each array is made (a view of its block) when first read. The online pipeline publishes
+        its bodies so, with one copy per block and frame instead of one per array (a numpy array costs
+        about 150 ns to make, and a subscriber's encoder reads the blocks' bytes directly)."""
+        b = _new(cls)
+        b.id, b.track, b._packed = body_id, track, (f32, u8, where)
+        return b
+
+    def __getattr__(self, name: str):
+        """A packed body's array, made from its block on first access (then an attribute like any)."""
+        packed = None if name == "_packed" else self._packed
+        if packed is None or name not in packed[2].parts:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        k, start, stop, shape = packed[2].parts[name]
+        a = packed[k][start:stop].reshape(shape)
+        setattr(self, name, a)
+        return a
+
+
+_new = object.__new__
+
+
+class PackedLayout:
+    """Where a packed CorrectedBody's arrays lie in its two blocks, for J joints and nq coordinates: the
+    float32 block holds raw (J, 3), joints (J, 3), torque (J,), threshold (J,), orient (J, 4) and q (nq,)
+    in that order (raw first: the only one that may hold NaN, so the rest is one range to check); the
+    uint8 block state (J,), then cause (J,)."""
+
+    F32 = (("raw", 3), ("joints", 3), ("torque", 0), ("threshold", 0), ("orient", 4))
+
+    def __init__(self, J: int, nq: int):
+        parts, start = {}, 0
+        for name, width in self.F32:
+            size = J * max(width, 1)
+            parts[name] = (0, start, start + size, (J, width) if width else (J,))
+            start += size
+        parts["q"] = (0, start, start + nq, (nq,))
+        self.n32 = start + nq
+        parts["state"] = (1, 0, J, (J,))
+        parts["cause"] = (1, J, 2 * J, (J,))
+        self.n8 = 2 * J
+        self.parts = parts
+
+    def views(self, f32: np.ndarray, u8: np.ndarray) -> dict[str, np.ndarray]:
+        """Every array of the layout as a view of the blocks f32 and u8."""
+        return {name: (f32, u8)[k][a:b].reshape(shape) for name, (k, a, b, shape) in self.parts.items()}
 
 
 @dataclass(slots=True)

@@ -8,6 +8,7 @@ bone's singular direction its first angle is held. Missing joints hold their pre
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +33,7 @@ class IKPlan:
     a1: np.ndarray
     a2: np.ndarray
     d0: np.ndarray
+    arc: np.ndarray          # (nbones, 7) what solve_bone needs of a1, a2 and d0 alone (_arcs)
     pelvis: np.ndarray       # (6,) root joint, then the PELVIS joints of the layout
 
 
@@ -48,13 +50,33 @@ def plan(model: Model) -> IKPlan:
     bones = lay.model_order()[1:]
     i1 = np.array([model.joint_body[k] - 1 for k in bones])
     row = {k: n + 1 for n, k in enumerate(bones)}
+    a1, a2, d0 = model.axis[i1], model.axis[i1 + 1], model.rest_direction[np.array(bones)]
     # read-only, as the model's arrays and the online kernel's given fields: one type for every caller
     return IKPlan(bone_joint=_read_only(np.array(bones, dtype=np.int64)),
                   bone_parent=_read_only(np.array([lay.parents[k] for k in bones], dtype=np.int64)),
                   parent_frame=_read_only(np.array([row.get(lay.parents[k], 0) for k in bones], dtype=np.int64)),
-                  a1=_read_only(model.axis[i1]), a2=_read_only(model.axis[i1 + 1]),
-                  d0=_read_only(model.rest_direction[np.array(bones)]),
+                  a1=_read_only(a1), a2=_read_only(a2), d0=_read_only(d0), arc=_read_only(_arcs(a1, a2, d0)),
                   pelvis=_read_only(np.array([lay.root] + [lay.index(n) for n in PELVIS[lay.name]], dtype=np.int64)))
+
+
+def _arcs(a1: np.ndarray, a2: np.ndarray, d0: np.ndarray) -> np.ndarray:
+    """Per bone, the constants of its second angle's equation (solve_bone): e = a2 x d0 (so that
+    R(a2, t2) d0 = cos t2 d0 + sin t2 e), then r, cos phi, sin phi and phi with a1 . R(a2, t2) d0 =
+    r cos(t2 - phi). The same operations in the same order as solve_bone did them every frame (libm's
+    atan2 and sqrt through math, as numba calls them), so the same bits."""
+    out = np.zeros((len(d0), 7))
+    for n in range(len(d0)):
+        a10, a11, a12 = (float(x) for x in a1[n])
+        a20, a21, a22 = (float(x) for x in a2[n])
+        b0, b1, b2 = (float(x) for x in d0[n])
+        e0 = a21 * b2 - a22 * b1
+        e1 = a22 * b0 - a20 * b2
+        e2 = a20 * b1 - a21 * b0
+        A = a10 * b0 + a11 * b1 + a12 * b2
+        B = a10 * e0 + a11 * e1 + a12 * e2
+        r = math.sqrt(A * A + B * B)
+        out[n] = e0, e1, e2, r, A / r, B / r, math.atan2(B, A)
+    return out
 
 
 @njit(cache=True, **INLINED)
@@ -73,14 +95,11 @@ def _nearest(t, ref):
 
 
 @njit(cache=True, **INLINED)
-def solve_bone(u0, u1, u2, a10, a11, a12, a20, a21, a22, b0, b1, b2, t1p, t2p):
+def solve_bone(u0, u1, u2, a10, a11, a12, b0, b1, b2, e0, e1, e2, r, cphi, sphi, phi, t1p, t2p):
     """Angles (t1, t2) with R(a1, t1) R(a2, t2) b = u (unit, parent frame; b the bone's rest direction),
     nearest (t1p, t2p); also their cosines and sines (c1, s1, c2, s2), which the caller needs and which
-    cost no more trigonometry. Scalars in and out (dynamics.rotations says why)."""
-    # R(a2, t2) b = cos t2 b + sin t2 e with e = a2 x b (a2 is perpendicular to b)
-    e0 = a21 * b2 - a22 * b1
-    e1 = a22 * b0 - a20 * b2
-    e2 = a20 * b1 - a21 * b0
+    cost no more trigonometry. e, r, cphi, sphi, phi: the bone's constants (_arcs). Scalars in and out
+    (dynamics.rotations says why)."""
     c = a10 * u0 + a11 * u1 + a12 * u2
     dp0, dp1, dp2 = u0 - c * a10, u1 - c * a11, u2 - c * a12
     if np.sqrt(dp0 * dp0 + dp1 * dp1 + dp2 * dp2) < SINGULAR_SIN:
@@ -93,14 +112,10 @@ def solve_bone(u0, u1, u2, a10, a11, a12, a20, a21, a22, b0, b1, b2, t1p, t2p):
         y, x = r0 * e0 + r1 * e1 + r2 * e2, r0 * b0 + r1 * b1 + r2 * b2
         n = np.sqrt(x * x + y * y)
         return t1p, _nearest(np.arctan2(y, x), t2p), c1, s1, x / n, y / n
-    # a1 . R(a2, t2) b = A cos t2 + B sin t2 = c  ->  t2 = phi +- delta
-    A = a10 * b0 + a11 * b1 + a12 * b2
-    B = a10 * e0 + a11 * e1 + a12 * e2
-    r = np.sqrt(A * A + B * B)
-    cphi, sphi = A / r, B / r
+    # a1 . R(a2, t2) b = r cos(t2 - phi) = c  ->  t2 = phi +- delta
     cdel = min(1.0, max(-1.0, c / r))
     sdel = np.sqrt(1.0 - cdel * cdel)
-    phi, delta = np.arctan2(B, A), np.arccos(cdel)
+    delta = np.arccos(cdel)
     best = np.inf
     out1, out2, oc1, os1, oc2, os2 = t1p, t2p, 1.0, 0.0, 1.0, 0.0
     for sign in (1.0, -1.0):
@@ -170,7 +185,7 @@ def _quat_from_rot(R, prev, out):
 
 
 @njit(cache=True, **CALLEE_ONLY)
-def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_offset, P, ok, dirs, use_dir,
+def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, arc, pelvis, joint_offset, P, ok, dirs, use_dir,
              root_pose, q_prev, q, held, Rb, jp, W):
     """One frame: q from positions P (J, 3) where ok, continuing q_prev; where use_dir[k], bone k takes
     the world direction dirs[k] instead, and where use_dir[root] the root takes root_pose (7,) (how
@@ -212,8 +227,9 @@ def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_of
                 u0 = (Rb[f, 0, 0] * w0 + Rb[f, 1, 0] * w1 + Rb[f, 2, 0] * w2) / nw
                 u1 = (Rb[f, 0, 1] * w0 + Rb[f, 1, 1] * w1 + Rb[f, 2, 1] * w2) / nw
                 u2 = (Rb[f, 0, 2] * w0 + Rb[f, 1, 2] * w1 + Rb[f, 2, 2] * w2) / nw
-                t1, t2, c1, s1, c2, s2 = solve_bone(u0, u1, u2, a1[n, 0], a1[n, 1], a1[n, 2], a2[n, 0], a2[n, 1],
-                                                    a2[n, 2], d0[n, 0], d0[n, 1], d0[n, 2], t1, t2)
+                t1, t2, c1, s1, c2, s2 = solve_bone(u0, u1, u2, a1[n, 0], a1[n, 1], a1[n, 2], d0[n, 0], d0[n, 1],
+                                                    d0[n, 2], arc[n, 0], arc[n, 1], arc[n, 2], arc[n, 3], arc[n, 4],
+                                                    arc[n, 5], arc[n, 6], t1, t2)
                 solved = True
         held[k] = not solved
         q[i1], q[i2] = t1, t2
@@ -236,7 +252,7 @@ def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_of
 
 
 @njit(cache=True)
-def ik_batch(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_offset, P, OK, DIRS, USE, ROOT, q0,
+def ik_batch(bone_joint, bone_parent, parent_frame, a1, a2, d0, arc, pelvis, joint_offset, P, OK, DIRS, USE, ROOT, q0,
              KEEP, Q, HELD, Rb, jp, W, old):
     """IK over T frames, each continuing the previous (frame 0 continues q0). Frames where KEEP[t] keep
     the solution Q[t] (and HELD[t]) they hold, unless a re-solved frame before them changed: then they
@@ -250,7 +266,7 @@ def ik_batch(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_of
         if KEEP[t]:
             for i in range(old.shape[0]):
                 old[i] = Q[t, i]
-        ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, pelvis, joint_offset, P[t], OK[t], DIRS[t],
+        ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, arc, pelvis, joint_offset, P[t], OK[t], DIRS[t],
                  USE[t], ROOT[t], prev, Q[t], HELD[t], Rb, jp, W)
         chasing = not KEEP[t] or np.abs(Q[t] - old).max() > 1e-9
         prev = Q[t]
@@ -269,7 +285,8 @@ class IK:
         self.W = np.zeros((3, 3, 3))
         self.old = np.zeros(model.nq)
         p = self.plan
-        self._args = (p.bone_joint, p.bone_parent, p.parent_frame, p.a1, p.a2, p.d0, p.pelvis, model.joint_offset)
+        self._args = (p.bone_joint, p.bone_parent, p.parent_frame, p.a1, p.a2, p.d0, p.arc, p.pelvis,
+                      model.joint_offset)
 
     def solve(self, positions: np.ndarray, ok: np.ndarray | None = None, q0: np.ndarray | None = None,
               directions: np.ndarray | None = None, root_pose: np.ndarray | None = None,

@@ -10,7 +10,7 @@ import numba
 import numpy as np
 
 from .frames import (CAUSE_ACCEL, CAUSE_MISSING, HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, REPAIRED, TRACKED, VALID,
-                     Body, CorrectedBody, CorrectedFrame, Frame, Recording)
+                     Body, CorrectedBody, CorrectedFrame, Frame, PackedLayout, Recording)
 
 from . import gravity as grav
 from . import kernels
@@ -94,6 +94,12 @@ def _entry_point(kernel: BodyKernel):
     return K.step.overloads[sig].entry_point
 
 
+def _bone_lengths(offset: np.ndarray) -> np.ndarray:
+    """(J,) |offset| of each joint in its body, with the operations (and so the bits) of the compiled
+    np.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2) that the step computed every frame before."""
+    return np.sqrt(offset[:, 0] ** 2 + offset[:, 1] ** 2 + offset[:, 2] ** 2)
+
+
 def usable(P: np.ndarray, S: np.ndarray) -> np.ndarray:
     """Joints with data: finite, within SANE_RANGE of the sensor, and not NOT_TRACKED (as the kernel)."""
     with np.errstate(invalid="ignore"):
@@ -117,6 +123,7 @@ class BodyState:
         self.out = (np.zeros((J, 3), np.float32), np.zeros((J, 3), np.float32), np.zeros(J, np.uint8),
                     np.zeros(J, np.float32), np.zeros(J, np.float32), np.zeros(J, np.uint8),
                     np.zeros((J, 4), np.float32))
+        self.blocks: tuple[np.ndarray, np.ndarray, PackedLayout] | None = None   # once calibrated: out's blocks
         self.kernel: BodyKernel | None = None
         self._P_shape, self._S_shape = (J, 3), (J,)
         self._run = None    # the compiled step's entry point, once the kernel exists
@@ -151,10 +158,17 @@ class BodyState:
         sizes = dict(J=J, nq=model.nq, nv=model.nv, nb=model.nb, bones=len(p.bone_joint), pelvis=len(p.pelvis),
                      pairs=len(swap_pairs), ext=len(ext_joint), window=WINDOW_CAPACITY, cfg=K.N_CFG,
                      order=len(orientation.order))
+        # from here on what is published lies in two blocks (CorrectedBody.packed), written by the kernel
+        where = PackedLayout(J, model.nq)
+        f32, u8 = np.zeros(where.n32, np.float32), np.zeros(where.n8, np.uint8)
+        v = where.views(f32, u8)
+        self.out = (v["joints"], v["raw"], v["state"], v["torque"], v["threshold"], v["cause"], v["orient"])
+        self.blocks = (f32, u8, where)
         self.kernel, self.arrays = allocate(
             sizes, parent=model.parent, axis=model.axis, E_tree=model.E_tree, r_tree=model.r_tree, I=model.I,
-            joint_body=model.joint_body, joint_offset=model.joint_offset, bone_joint=p.bone_joint,
-            bone_parent=p.bone_parent, parent_frame=p.parent_frame, a1=p.a1, a2=p.a2, d0=p.d0, pelvis=p.pelvis,
+            joint_body=model.joint_body, joint_offset=model.joint_offset,
+            bone_length=_bone_lengths(model.joint_offset), bone_joint=p.bone_joint, bone_parent=p.bone_parent,
+            parent_frame=p.parent_frame, a1=p.a1, a2=p.a2, d0=p.d0, arc=p.arc, pelvis=p.pelvis,
             lparent=np.array(lay.parents, dtype=np.int64), subtree=subtree_mask(lay), depth=depth(lay),
             modelled=modelled, swap_pairs=swap_pairs, hips=hip_pair(lay), limb_carrier=limb_carrier,
             limb_joint=limb_joint, ext_joint=ext_joint,
@@ -167,7 +181,7 @@ class BodyState:
             cfg=s.vector(),
             g=np.asarray(gravity, dtype=np.float64), floor=self._floors(model, Data(model)), q_sim=model.neutral(),
             q_out=model.neutral(), joints32=self.out[0], raw32=self.out[1], state_out=self.out[2],
-            torque32=self.out[3], threshold32=self.out[4], cause_out=self.out[5])
+            torque32=self.out[3], threshold32=self.out[4], cause_out=self.out[5], q32=v["q"])
         self.q_out = self.arrays["q_out"]     # the published configuration (float64)
         self.q32 = self.arrays["q32"]         # ... as published (float32)
 
@@ -258,6 +272,30 @@ class BodyState:
             self._run(self.kernel, P, S, float(t))
         return self.out
 
+    def corrected(self, t: float, body: Body, sensor_gravity: np.ndarray | None = None) -> CorrectedBody:
+        """`step`, published: the CorrectedBody of this frame, with arrays of its own. Once the kernel runs,
+        a frame whose arrays go to it as they are takes the shortest way (the kernel's call and one copy of
+        each of its two output blocks: CorrectedBody.packed)."""
+        run = self._run
+        if run is not None:
+            P, S = body.positions, body.state
+            if (P.__class__ is np.ndarray and P.dtype is _F8 and P.strides == _P_STRIDES and P.shape == self._P_shape
+                    and S.__class__ is np.ndarray and S.dtype is _U1 and S.strides == _S_STRIDES
+                    and S.shape == self._S_shape):
+                self.last_seen = t
+                run(self.kernel, P, S, float(t))
+                f32, u8, where = self.blocks
+                return CorrectedBody.packed(self.id, f32.copy(), u8.copy(), S, where)
+        joints, raw, st, torque, threshold, cause, orient = self.step(t, body, sensor_gravity)
+        track = body.state
+        if not (track.__class__ is np.ndarray and track.dtype is _U1):
+            track = np.asarray(track, np.uint8)
+        if self._run is not None:
+            f32, u8, where = self.blocks
+            return CorrectedBody.packed(self.id, f32.copy(), u8.copy(), track, where)
+        return CorrectedBody(self.id, joints.copy(), raw.copy(), st.copy(), torque.copy(), track, threshold.copy(),
+                             orient.copy(), cause.copy())
+
 
 class Pipeline:
     """Corrects a stream of frames of one sensor: `step(frame)` online, `run(recording)` for a whole one
@@ -280,17 +318,11 @@ class Pipeline:
             if state is None:
                 state = bodies[body.id] = BodyState(self.layout, body.id, self.settings)
             try:
-                joints, raw, st, torque, threshold, cause, orient = state.step(t, body, gravity)
+                out.append(state.corrected(t, body, gravity))
             except Exception:     # noqa: BLE001 - the sensor loop must go on; the body starts over
                 log.exception("body %s: step failed at t=%.3f; restarting its state", body.id, t)
                 state = bodies[body.id] = BodyState(self.layout, body.id, self.settings)
-                joints, raw, st, torque, threshold, cause, orient = state.step(t, body, gravity)
-            track = body.state
-            if not (track.__class__ is np.ndarray and track.dtype is _U1):
-                track = np.asarray(track, np.uint8)
-            out.append(CorrectedBody(body.id, joints.copy(), raw.copy(), st.copy(), torque.copy(), track,
-                                     threshold.copy(), orient.copy(), cause.copy(),
-                                     None if state._run is None else state.q32.copy()))
+                out.append(state.corrected(t, body, gravity))
         # bodies unseen for `forget` s are dropped (none can be when the one known body was seen just now)
         forget = self.settings.forget
         if not (len(out) == len(bodies) <= 1 and forget >= 0):

@@ -222,11 +222,11 @@ def measure(s, t):
                         P[k, j] += e[k, j]
                         jump_hist[1, k, j] = P[k, j]
     # a joint put back keeps its bone to its parent within the stretch tolerance (bones do not stretch)
-    lparent, joint_offset, stretch = s.lparent, s.joint_offset, cfg[C_STRETCH]
+    lparent, bone_length, stretch = s.lparent, s.bone_length, cfg[C_STRETCH]
     for k in range(jumped.shape[0]):
         p = lparent[k]
         if jumped[k] and p >= 0 and ok[p]:
-            length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+            length = bone_length[k]
             d = np.sqrt((P[k, 0] - P[p, 0]) ** 2 + (P[k, 1] - P[p, 1]) ** 2 + (P[k, 2] - P[p, 2]) ** 2)
             want = min(length * (1.0 + stretch), max(length * (1.0 - stretch), d))
             if d > 1e-9 and want != d:
@@ -236,8 +236,8 @@ def measure(s, t):
     occlusion(s, t)
     q_out = s.q_out
     q_prev = hist_q[n_hist - 1] if n_hist > 0 else q_out
-    ik_frame(s.bone_joint, s.bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.pelvis, s.joint_offset, P, ok, P,
-             s.no_use, q_out[:7], q_prev, q_m, s.held, s.Rb, s.jp, s.W3)
+    ik_frame(s.bone_joint, s.bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.arc, s.pelvis, s.joint_offset, P, ok,
+             P, s.no_use, q_out[:7], q_prev, q_m, s.held, s.Rb, s.jp, s.W3)
     if n_hist == 3:
         for i in range(2):
             hist_t[i] = hist_t[i + 1]
@@ -349,12 +349,12 @@ def detect(s, judged):
     # measured against its running mean, which starts at calibration and follows the sensor's own
     # skeleton as it settles (from frames whose torque and acceleration are calm and which did not jump,
     # clipped at the tolerance: a glitch cannot move it).
-    P, ok, joint_offset, stretch = s.P, s.ok, s.joint_offset, cfg[C_STRETCH]
+    P, ok, bone_length, stretch = s.P, s.ok, s.bone_length, cfg[C_STRETCH]
     len_ref, len_spread = s.len_ref, s.len_spread
     for n in range(nbones):
         k, p = bone_joint[n], bone_parent[n]
         if ok[k] and ok[p] and not held[k]:
-            length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+            length = bone_length[k]
             measured = np.sqrt((P[k, 0] - P[p, 0]) ** 2 + (P[k, 1] - P[p, 1]) ** 2 + (P[k, 2] - P[p, 2]) ** 2)
             d = measured - len_ref[k]
             tol = max(stretch * length, STRETCH_MIN, STRETCH_SPREAD * np.sqrt(len_spread[k]))
@@ -476,7 +476,7 @@ def point_repair(s):
     bone_joint, bone_parent, joint_offset, P, jp, stretch = s.bone_joint, s.bone_parent, s.joint_offset, s.P, s.jp, \
         s.cfg[C_STRETCH]
     for _ in range(J):
-        ik_frame(bone_joint, bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.pelvis, joint_offset, P, ok, P,
+        ik_frame(bone_joint, bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.arc, s.pelvis, joint_offset, P, ok, P,
                  s.no_use, s.q_out[:7], q_prev, s.q_m, held, s.Rb, s.jp, s.W3)
         again = False
         for n in range(bone_joint.shape[0]):

@@ -78,8 +78,8 @@ def _kernel(fn, *names):
 
 
 _MODEL = ("parent", "axis", "E_tree", "r_tree", "I")
-_IK_ARGS = ("bone_joint", "bone_parent", "parent_frame", "a1", "a2", "d0", "pelvis", "joint_offset", "P", "ok", "P",
-            "no_use", "q_out", "q_m", "q_m", "held", "Rb", "jp", "W3")
+_IK_ARGS = ("bone_joint", "bone_parent", "parent_frame", "a1", "a2", "d0", "arc", "pelvis", "joint_offset", "P", "ok",
+            "P", "no_use", "q_out", "q_m", "q_m", "held", "Rb", "jp", "W3")
 
 
 def _body_kernel(layout):
