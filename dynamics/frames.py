@@ -85,32 +85,53 @@ class CorrectedBody:
     orient: np.ndarray | None = None
     cause: np.ndarray | None = None
     q: np.ndarray | None = None
-    # (float32 block, uint8 block, where): the arrays not yet taken out of a packed body (see `packed`)
+    # (float32 block, uint8 block, where) of a packed body (`packed`), else None
     _packed: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def packed(cls, body_id: int, f32: np.ndarray, u8: np.ndarray, track: np.ndarray | None,
                where: PackedLayout) -> CorrectedBody:
         """A body whose arrays are parts of two blocks, f32 (float32) and u8 (uint8), laid out as `where`
-        says: each array is made (a view of its block) when first read. The online pipeline publishes
-        its bodies so, with one copy per block and frame instead of one per array (a numpy array costs
-        about 150 ns to make, and a subscriber's encoder reads the blocks' bytes directly)."""
-        b = _new(cls)
-        b.id, b.track, b._packed = body_id, track, (f32, u8, where)
+        says, each array made (a view of its block) when first read. The online pipeline publishes its
+        bodies so, with one copy per block and frame instead of one per array (a numpy array costs about
+        150 ns to make), and the protocol's encoder takes the blocks' bytes as they are (`blocks`)."""
+        b = _new(_PackedBody)
+        _set(b, "id", body_id)
+        _set(b, "track", track)
+        _set(b, "_packed", (f32, u8, where))
         return b
 
+    def blocks(self) -> tuple[np.ndarray, np.ndarray, PackedLayout] | None:
+        """(f32, u8, where) if every array of this body except `track` is still the part of its block
+        that `where` says (a packed body none of whose arrays was assigned), else None."""
+        return self._packed
+
+
+_new, _set = object.__new__, object.__setattr__
+
+
+class _PackedBody(CorrectedBody):
+    """CorrectedBody.packed: a CorrectedBody whose arrays are made from its blocks on first access.
+    Assigning any attribute first makes all of them (the body then no longer depends on its blocks)."""
+
+    __slots__ = ()
+
     def __getattr__(self, name: str):
-        """A packed body's array, made from its block on first access (then an attribute like any)."""
         packed = None if name == "_packed" else self._packed
         if packed is None or name not in packed[2].parts:
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+            raise AttributeError(f"{CorrectedBody.__name__!r} object has no attribute {name!r}")
         k, start, stop, shape = packed[2].parts[name]
         a = packed[k][start:stop].reshape(shape)
-        setattr(self, name, a)
+        _set(self, name, a)
         return a
 
-
-_new = object.__new__
+    def __setattr__(self, name: str, value) -> None:
+        packed = getattr(self, "_packed", None)
+        if packed is not None:
+            for part in packed[2].parts:
+                getattr(self, part)
+            _set(self, "_packed", None)
+        _set(self, name, value)
 
 
 class PackedLayout:
@@ -122,6 +143,7 @@ class PackedLayout:
     F32 = (("raw", 3), ("joints", 3), ("torque", 0), ("threshold", 0), ("orient", 4))
 
     def __init__(self, J: int, nq: int):
+        self.J, self.nq = J, nq
         parts, start = {}, 0
         for name, width in self.F32:
             size = J * max(width, 1)

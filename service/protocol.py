@@ -49,6 +49,10 @@ def encode_frame(frame: CorrectedFrame, tracks: Sequence[np.ndarray | None] | No
         if not 0 <= body_id <= UINT64_MAX:
             raise ProtocolError(f"{where}.id: {body_id} does not fit uint64")
         check = not validated
+        body = _packed_body(b, n, frame.layout, check, tracks, i, where, body_id)
+        if body is not None:
+            bodies.append(body)
+            continue
         body = {"id": body_id,
                 "joints": _blob(b.joints, "<f4", (n, 3), f"{where}.joints", finite=check, body_id=body_id),
                 "raw": _blob(b.raw, "<f4", (n, 3), f"{where}.raw"),
@@ -76,6 +80,40 @@ def encode_frame(frame: CorrectedFrame, tracks: Sequence[np.ndarray | None] | No
     if wall is not None:
         message["wall"] = float(wall)
     return msgpack.packb(message, use_bin_type=True)
+
+
+def _packed_body(b: CorrectedBody, n: int, layout: str, check: bool, tracks, i: int, where: str,
+                 body_id: int) -> dict | None:
+    """encode_frame's map of a packed body (CorrectedBody.blocks: the online pipeline's), from its blocks'
+    bytes: the same bytes, checked at once (one finiteness test over every float but `raw`, one range
+    test of the states) instead of array by array. None if the body is not packed or fails a check
+    (then encode_frame's array by array path says where)."""
+    packed = b.blocks()
+    if packed is None:
+        return None
+    f32, u8, lay = packed
+    if lay.J != n or lay.nq != model_nq(layout):
+        return None
+    parts = lay.parts
+    if check:
+        if not np.isfinite(f32[parts["joints"][1]:]).all() or u8[:n].max() > HELD:
+            return None
+        try:
+            _check_unit(f32[slice(*parts["orient"][1:3])].reshape(n, 4), f"{where}.orient")
+            q = parts["q"][1]
+            _check_unit(f32[q + 3:q + 7].reshape(1, 4), f"{where}.q[3:7]")
+        except ProtocolError:
+            return None
+    data, codes = f32.astype("<f4", copy=False).tobytes(), u8.tobytes()
+    blob = {name: data[4 * a:4 * z] if k == 0 else codes[a:z] for name, (k, a, z, _) in parts.items()}
+    body = {"id": body_id, "joints": blob["joints"], "raw": blob["raw"], "state": blob["state"],
+            "torque": blob["torque"]}
+    track = b.track if tracks is None else tracks[i]
+    if track is not None:
+        body["track"] = _blob(track, "u1", (n,), f"{where}.track", top=TRACKED if check else None)
+    body["threshold"], body["orient"], body["cause"], body["q"] = blob["threshold"], blob["orient"], \
+        blob["cause"], blob["q"]
+    return body
 
 
 def decode_frame(payload: bytes) -> CorrectedFrame:

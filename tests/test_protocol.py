@@ -281,3 +281,41 @@ def frames(draw):
 @given(frames())
 def test_round_trip_property(frame):
     assert_same(frame, decode_frame(encode_frame(frame)))
+
+
+def test_packed_bodies_encode_as_their_arrays_and_refuse_the_same():
+    """The online pipeline's bodies (CorrectedBody.packed: two blocks, arrays made on first read) encode
+    from their blocks' bytes: the same message as a body holding the same arrays, and the same refusal
+    naming the same field when one is bad. Assigning an array unpacks the body (its blocks no longer used)."""
+    from physkel.drivers.files import read_recording
+    from physkel.dynamics.online import Pipeline
+    from pathlib import Path
+
+    rec = read_recording(Path(__file__).resolve().parents[1] / "service/samples/Ges01_wavehand.csv")
+    out = Pipeline(layout=rec.layout).run(rec)[:40]
+    packed = [f for f in out if f.bodies and f.bodies[0].blocks() is not None]
+    assert len(packed) >= 25          # every frame after calibration
+
+    def plain(b):
+        return CorrectedBody(*(getattr(b, f.name) for f in dataclasses.fields(CorrectedBody) if f.init))
+
+    for f in packed[:5] + packed[-3:]:
+        fresh = dataclasses.replace(f, bodies=(plain(f.bodies[0]),))
+        for validated in (False, True):
+            assert encode_frame(f, validated=validated) == encode_frame(fresh, validated=validated)
+        assert encode_frame(f, [None]) == encode_frame(fresh, [None])
+    for name, index, value, message in (("joints", (3, 1), np.nan, r"bodies\[0\]\.joints: NaN or inf at joint 3"),
+                                        ("threshold", (5,), np.inf, r"bodies\[0\]\.threshold: NaN or inf at joint 5"),
+                                        ("orient", (2, 0), 3.0, r"bodies\[0\]\.orient: joint 2 is not a unit"),
+                                        ("state", (4,), 9, r"bodies\[0\]\.state: joint 4 has code 9")):
+        f = Pipeline(layout=rec.layout).run(rec)[-1]
+        b = f.bodies[0]
+        getattr(b, name)[index] = value            # in place: the body's block changes with it
+        assert b.blocks() is not None
+        with pytest.raises(ProtocolError, match=message):
+            encode_frame(f)
+    b = Pipeline(layout=rec.layout).run(rec)[-1].bodies[0]
+    joints = b.joints.copy()
+    joints[0] = 1.0
+    b.joints = joints
+    assert b.blocks() is None and b.joints is joints and b.q.shape == (model_nq(rec.layout),)
