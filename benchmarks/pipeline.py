@@ -1,7 +1,8 @@
 """Microseconds per body-frame of the whole online step (IK, causal derivatives, RNEA, detector, repair,
 FK, bone orientations, output) on a corrupted real clip, next to Pinocchio's RNEA on the same model in the same run; and the
 time of a frame with 6 bodies. With --stages, the microseconds of each compiled stage of the step
-(called one by one from Python, less the cost of an empty call), and of the Python around the kernel.
+(called one by one from Python, less the cost of an empty call), and of the Python around the kernel, and
+of the daemon's publish path (Pipeline.step, then encode_frame's message).
 
     python benchmarks/pipeline.py [--frames 3000] [--stages]
 
@@ -29,6 +30,7 @@ from physkel.dynamics import online_step as K   # noqa: E402
 from physkel.dynamics.frames import REPAIRED, Body, Frame   # noqa: E402
 from physkel.dynamics.online import OnlineSettings, Pipeline   # noqa: E402
 from physkel.dynamics.urdf import to_urdf   # noqa: E402
+from physkel.service.protocol import encode_frame   # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CLIP = REPO.parent / "shared/data/mocap/cmu/cmu_daz_jaanga/13_14.bvh"
@@ -153,11 +155,14 @@ def stage_profile(frames: list[Frame]) -> None:
         elif kind == "BodyState.step":
             for f in frames[60:]:
                 b.step(f.t, f.bodies[0])
-        else:
+        elif kind == "Pipeline.step":
             for f in frames[60:]:
                 pipe.step(f)
+        else:                       # what the daemon does with each frame before Zenoh's put
+            for f in frames[60:]:
+                encode_frame(pipe.step(f))
         return (time.thread_time() - t0) / n
-    for kind in ("compiled step alone", "BodyState.step", "Pipeline.step"):
+    for kind in ("compiled step alone", "BodyState.step", "Pipeline.step", "+ encode_frame"):
         print(f"  {kind:17s} {min(timed(kind) for _ in range(3)) * 1e6:6.2f}")
 
 

@@ -46,22 +46,27 @@ def _rot_log(qa, qb, out):
 def _slopes(t, Q, S, H):
     """Per step i (between frames i and i+1): the slope of every coordinate (root: world linear rate in
     S[i, 0:3], body angular rate in S[i, 3:6]; angles from S[i, 6]) and its length H[i]."""
-    T = Q.shape[0]
-    for i in range(T - 1):
-        h = t[i + 1] - t[i]
-        if h < MIN_STEP:
-            H[i] = 0.0
-            for k in range(S.shape[1]):     # a loop: a slice assignment compiles numba's error path
-                S[i, k] = S[i - 1, k] if i > 0 else 0.0
-            continue
-        H[i] = h
-        for k in range(3):
-            S[i, k] = (Q[i + 1, k] - Q[i, k]) / h
-        _rot_log(Q[i, 3:7], Q[i + 1, 3:7], S[i, 3:6])
-        for k in range(3):
-            S[i, 3 + k] /= h
-        for k in range(ROOT_NQ, Q.shape[1]):   # joint angles: q index k is v index k - 1
-            S[i, k - ROOT_NQ + ROOT_NV] = (Q[i + 1, k] - Q[i, k]) / h
+    for i in range(Q.shape[0] - 1):
+        _slope(t, Q, S, H, i)
+
+
+@njit(cache=True, inline="always")
+def _slope(t, Q, S, H, i):
+    """_slopes' step i alone."""
+    h = t[i + 1] - t[i]
+    if h < MIN_STEP:
+        H[i] = 0.0
+        for k in range(S.shape[1]):     # a loop: a slice assignment compiles numba's error path
+            S[i, k] = S[i - 1, k] if i > 0 else 0.0
+        return
+    H[i] = h
+    for k in range(3):
+        S[i, k] = (Q[i + 1, k] - Q[i, k]) / h
+    _rot_log(Q[i, 3:7], Q[i + 1, 3:7], S[i, 3:6])
+    for k in range(3):
+        S[i, 3 + k] /= h
+    for k in range(ROOT_NQ, Q.shape[1]):   # joint angles: q index k is v index k - 1
+        S[i, k - ROOT_NQ + ROOT_NV] = (Q[i + 1, k] - Q[i, k]) / h
 
 
 @njit(cache=True, inline="always")

@@ -81,8 +81,9 @@ FIELDS = (
     # the measurement: the last three IK solutions and their causal derivatives
     Field("hist_t", (3,), F8, STATE, "times of the frames in the history"),
     Field("hist_q", (3, "nq"), F8, STATE, "their IK solutions"),
-    Field("S2", (2, "nv"), F8, SCRATCH, "slopes between consecutive history frames"),
-    Field("H2", (2,), F8, SCRATCH, "their time steps"),
+    Field("S2", (2, "nv"), F8, STATE, "slopes between consecutive history frames"),
+    Field("H2", (2,), F8, STATE, "their time steps"),
+    Field("S2_t", (2,), F8, STATE, "the times of the frames S2[1] is the slope between"),
     Field("q_m", ("nq",), F8, STATE, "measured configuration"),
     Field("v_m", ("nv",), F8, STATE, "measured velocity"),
     Field("a_m", ("nv",), F8, STATE, "measured acceleration"),

@@ -17,7 +17,7 @@ REPAIRED / HELD, with CAUSE_* bits saying why.
 import numpy as np
 from numba import njit
 
-from .derivatives import MIN_STEP, _frame, _slopes
+from .derivatives import MIN_STEP, _frame, _slope, _slopes
 from .dofs import idx_q, idx_v
 from .extremities import extremity_step
 from .frames import (CAUSE_ACCEL, CAUSE_CARRIED, CAUSE_MISSING, CAUSE_OCCLUDED, CAUSE_STRETCH, CAUSE_SWAP,
@@ -272,8 +272,17 @@ def measured_torques(s, judged):
     and the torques s.tau that produce them (RNEA)."""
     v_m, a_m, H2 = s.v_m, s.a_m, s.H2
     if judged:
-        hist_q, S2 = s.hist_q, s.S2
-        _slopes(s.hist_t, hist_q, S2, H2)
+        hist_t, hist_q, S2, S2_t = s.hist_t, s.hist_q, s.S2, s.S2_t
+        if S2_t[0] == hist_t[0] and S2_t[1] == hist_t[1]:
+            # the older step is the last judged frame's newer one (history times only increase, and a
+            # history frame changes only as the newest: point_repair, which computes the slopes again)
+            for k in range(S2.shape[1]):
+                S2[0, k] = S2[1, k]
+            H2[0] = H2[1]
+            _slope(hist_t, hist_q, S2, H2, 1)
+        else:
+            _slopes(hist_t, hist_q, S2, H2)
+        S2_t[0], S2_t[1] = hist_t[1], hist_t[2]
         _frame(hist_q[1], S2[0], S2[1], H2[0], H2[1], v_m, a_m)
         for k in range(v_m.shape[0]):
             v_m[k] += a_m[k] * H2[1]
