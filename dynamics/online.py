@@ -181,8 +181,7 @@ class BodyState:
             cfg=s.vector(),
             g=np.asarray(gravity, dtype=np.float64), floor=self._floors(model, Data(model)), q_sim=model.neutral(),
             q_out=model.neutral(), S2_t=np.full(2, np.nan), joints32=self.out[0], raw32=self.out[1],
-            state_out=self.out[2],
-            torque32=self.out[3], threshold32=self.out[4], cause_out=self.out[5], q32=v["q"])
+            state_out=self.out[2], torque32=self.out[3], threshold32=self.out[4], cause_out=self.out[5], q32=v["q"])
         self.q_out = self.arrays["q_out"]     # the published configuration (float64)
         self.q32 = self.arrays["q32"]         # ... as published (float32)
 
