@@ -85,6 +85,80 @@ class CorrectedBody:
     orient: np.ndarray | None = None
     cause: np.ndarray | None = None
     q: np.ndarray | None = None
+    # (float32 block, uint8 block, where) of a packed body (`packed`), else None
+    _packed: tuple | None = field(default=None, init=False, repr=False, compare=False)
+
+    @classmethod
+    def packed(cls, body_id: int, f32: np.ndarray, u8: np.ndarray, track: np.ndarray | None,
+               where: PackedLayout) -> CorrectedBody:
+        """A body whose arrays are parts of two blocks, f32 (float32) and u8 (uint8), laid out as `where`
+        says, each array made (a view of its block) when first read. The online pipeline publishes its
+        bodies so, with one copy per block and frame instead of one per array (a numpy array costs about
+        150 ns to make), and the protocol's encoder takes the blocks' bytes as they are (`blocks`)."""
+        b = _new(_PackedBody)
+        _set(b, "id", body_id)
+        _set(b, "track", track)
+        _set(b, "_packed", (f32, u8, where))
+        return b
+
+    def blocks(self) -> tuple[np.ndarray, np.ndarray, PackedLayout] | None:
+        """(f32, u8, where) if every array of this body except `track` is still the part of its block
+        that `where` says (a packed body none of whose arrays was assigned), else None."""
+        return self._packed
+
+
+_new, _set = object.__new__, object.__setattr__
+
+
+class _PackedBody(CorrectedBody):
+    """CorrectedBody.packed: a CorrectedBody whose arrays are made from its blocks on first access.
+    Assigning any attribute first makes all of them (the body then no longer depends on its blocks)."""
+
+    __slots__ = ()
+
+    def __getattr__(self, name: str):
+        packed = None if name == "_packed" else self._packed
+        if packed is None or name not in packed[2].parts:
+            raise AttributeError(f"{CorrectedBody.__name__!r} object has no attribute {name!r}")
+        k, start, stop, shape = packed[2].parts[name]
+        a = packed[k][start:stop].reshape(shape)
+        _set(self, name, a)
+        return a
+
+    def __setattr__(self, name: str, value) -> None:
+        packed = getattr(self, "_packed", None)
+        if packed is not None:
+            for part in packed[2].parts:
+                getattr(self, part)
+            _set(self, "_packed", None)
+        _set(self, name, value)
+
+
+class PackedLayout:
+    """Where a packed CorrectedBody's arrays lie in its two blocks, for J joints and nq coordinates: the
+    float32 block holds raw (J, 3), joints (J, 3), torque (J,), threshold (J,), orient (J, 4) and q (nq,)
+    in that order (raw first: the only one that may hold NaN, so the rest is one range to check); the
+    uint8 block state (J,), then cause (J,)."""
+
+    F32 = (("raw", 3), ("joints", 3), ("torque", 0), ("threshold", 0), ("orient", 4))
+
+    def __init__(self, J: int, nq: int):
+        self.J, self.nq = J, nq
+        parts, start = {}, 0
+        for name, width in self.F32:
+            size = J * max(width, 1)
+            parts[name] = (0, start, start + size, (J, width) if width else (J,))
+            start += size
+        parts["q"] = (0, start, start + nq, (nq,))
+        self.n32 = start + nq
+        parts["state"] = (1, 0, J, (J,))
+        parts["cause"] = (1, J, 2 * J, (J,))
+        self.n8 = 2 * J
+        self.parts = parts
+
+    def views(self, f32: np.ndarray, u8: np.ndarray) -> dict[str, np.ndarray]:
+        """Every array of the layout as a view of the blocks f32 and u8."""
+        return {name: (f32, u8)[k][a:b].reshape(shape) for name, (k, a, b, shape) in self.parts.items()}
 
 
 @dataclass(slots=True)

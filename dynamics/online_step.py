@@ -17,7 +17,7 @@ REPAIRED / HELD, with CAUSE_* bits saying why.
 import numpy as np
 from numba import njit
 
-from .derivatives import MIN_STEP, _frame, _slopes
+from .derivatives import MIN_STEP, _frame, _slope, _slopes
 from .dofs import idx_q, idx_v
 from .extremities import extremity_step
 from .frames import (CAUSE_ACCEL, CAUSE_CARRIED, CAUSE_MISSING, CAUSE_OCCLUDED, CAUSE_STRETCH, CAUSE_SWAP,
@@ -222,11 +222,11 @@ def measure(s, t):
                         P[k, j] += e[k, j]
                         jump_hist[1, k, j] = P[k, j]
     # a joint put back keeps its bone to its parent within the stretch tolerance (bones do not stretch)
-    lparent, joint_offset, stretch = s.lparent, s.joint_offset, cfg[C_STRETCH]
+    lparent, bone_length, stretch = s.lparent, s.bone_length, cfg[C_STRETCH]
     for k in range(jumped.shape[0]):
         p = lparent[k]
         if jumped[k] and p >= 0 and ok[p]:
-            length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+            length = bone_length[k]
             d = np.sqrt((P[k, 0] - P[p, 0]) ** 2 + (P[k, 1] - P[p, 1]) ** 2 + (P[k, 2] - P[p, 2]) ** 2)
             want = min(length * (1.0 + stretch), max(length * (1.0 - stretch), d))
             if d > 1e-9 and want != d:
@@ -236,8 +236,8 @@ def measure(s, t):
     occlusion(s, t)
     q_out = s.q_out
     q_prev = hist_q[n_hist - 1] if n_hist > 0 else q_out
-    ik_frame(s.bone_joint, s.bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.pelvis, s.joint_offset, P, ok, P,
-             s.no_use, q_out[:7], q_prev, q_m, s.held, s.Rb, s.jp, s.W3)
+    ik_frame(s.bone_joint, s.bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.arc, s.pelvis, s.joint_offset, P, ok,
+             P, s.no_use, q_out[:7], q_prev, q_m, s.held, s.Rb, s.jp, s.W3)
     if n_hist == 3:
         for i in range(2):
             hist_t[i] = hist_t[i + 1]
@@ -272,8 +272,17 @@ def measured_torques(s, judged):
     and the torques s.tau that produce them (RNEA)."""
     v_m, a_m, H2 = s.v_m, s.a_m, s.H2
     if judged:
-        hist_q, S2 = s.hist_q, s.S2
-        _slopes(s.hist_t, hist_q, S2, H2)
+        hist_t, hist_q, S2, S2_t = s.hist_t, s.hist_q, s.S2, s.S2_t
+        if S2_t[0] == hist_t[0] and S2_t[1] == hist_t[1]:
+            # the older step is the last judged frame's newer one (history times only increase, and a
+            # history frame changes only as the newest: point_repair, which computes the slopes again)
+            for k in range(S2.shape[1]):
+                S2[0, k] = S2[1, k]
+            H2[0] = H2[1]
+            _slope(hist_t, hist_q, S2, H2, 1)
+        else:
+            _slopes(hist_t, hist_q, S2, H2)
+        S2_t[0], S2_t[1] = hist_t[1], hist_t[2]
         _frame(hist_q[1], S2[0], S2[1], H2[0], H2[1], v_m, a_m)
         for k in range(v_m.shape[0]):
             v_m[k] += a_m[k] * H2[1]
@@ -349,12 +358,12 @@ def detect(s, judged):
     # measured against its running mean, which starts at calibration and follows the sensor's own
     # skeleton as it settles (from frames whose torque and acceleration are calm and which did not jump,
     # clipped at the tolerance: a glitch cannot move it).
-    P, ok, joint_offset, stretch = s.P, s.ok, s.joint_offset, cfg[C_STRETCH]
+    P, ok, bone_length, stretch = s.P, s.ok, s.bone_length, cfg[C_STRETCH]
     len_ref, len_spread = s.len_ref, s.len_spread
     for n in range(nbones):
         k, p = bone_joint[n], bone_parent[n]
         if ok[k] and ok[p] and not held[k]:
-            length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+            length = bone_length[k]
             measured = np.sqrt((P[k, 0] - P[p, 0]) ** 2 + (P[k, 1] - P[p, 1]) ** 2 + (P[k, 2] - P[p, 2]) ** 2)
             d = measured - len_ref[k]
             tol = max(stretch * length, STRETCH_MIN, STRETCH_SPREAD * np.sqrt(len_spread[k]))
@@ -476,7 +485,7 @@ def point_repair(s):
     bone_joint, bone_parent, joint_offset, P, jp, stretch = s.bone_joint, s.bone_parent, s.joint_offset, s.P, s.jp, \
         s.cfg[C_STRETCH]
     for _ in range(J):
-        ik_frame(bone_joint, bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.pelvis, joint_offset, P, ok, P,
+        ik_frame(bone_joint, bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.arc, s.pelvis, joint_offset, P, ok, P,
                  s.no_use, s.q_out[:7], q_prev, s.q_m, held, s.Rb, s.jp, s.W3)
         again = False
         for n in range(bone_joint.shape[0]):
