@@ -7,8 +7,18 @@ stays put, so the torques hardly move; a 5 cm jump is under the stretch test's 5
 does show is kinematic: the joint's own motion departs from its neighbours' for a frame or three.
 
 The cue, per modelled joint k with data and two frames of history, at frame t:
-- rho_x = P_x(t) - (A_x(t-1) + h1 / h0 (A_x(t-1) - A_x(t-2))), the departure of every joint x from
-  constant velocity (A: the accepted positions, the measurement except where a jump was repaired);
+- rho_x = P_x(t) - (X_x + h1 V_x), the departure of every joint x from its predicted position: X_x, V_x
+  its position and velocity at the last frame, filtered from its accepted positions A (the measurement
+  except where a jump was repaired) by a fading memory of THETA per frame (a critically damped
+  alpha-beta filter, gains 1 - THETA^2 and (1 - THETA)^2; Brookner, "Tracking and Kalman filtering made
+  easy", 1998), started on the line through its first two frames. The line through the last two frames
+  alone (constant velocity, THETA = 0) has the noise of three frames in its departure: 6 sigma^2 of
+  variance for white noise, where the filter's is 3.7 sigma^2. The price is lag: a constant relative
+  acceleration moves the departure by 1 / (1 - THETA)^2 = 1.56 times what it moves the line's (the
+  motion allowance below is counted in those units). On real Kinect v2 recordings (KERAAL,
+  LabanotationSuite, NTU: 8 takes) the median departure is least for THETA 0.3-0.4 (0.73-0.87 of the
+  line's), at 0.2 0.86-0.94 with its 90th percentile within 1.04 of the line's but on one take; 0.3
+  doubles the lag, and put a clean walk's foot 5 cm off at its toe-off (tests/test_corrections.py);
 - e_k = rho_k - sum_n w_kn rho_n over k's modelled neighbours n in the tree (parent and children), with
   weights proportional to 1 / bone length (for a joint between two, the linear interpolation along the
   chain). A chain moving rigidly, straight or turning, moves each joint as the interpolation of its
@@ -35,7 +45,8 @@ The cue, per modelled joint k with data and two frames of history, at frame t:
   both adjacent bones speak for it, and a neighbour's jump is not blamed on it.
 - Bones do not stretch, and a rigid segment turning keeps its length: a joint on one bone (the head, a
   hand, a foot: the freest segments) is judged across its bone at LEAF times the threshold (its turn,
-  real motion's heavy tail) and along it, beyond the turn's centripetal pull, at RADIAL times a running
+  real motion's heavy tail) and along it, beyond what the prediction itself changes the bone's length by
+  (a turn's centripetal pull, which a prediction along straight lines overshoots), at RADIAL times a running
   noise scale of its own (noise or a jump; no motion allowance); a joint between two bones adds the
   length changes since the last frame of its bones to other such joints, at RADIAL times their running
   noise scales (the energy of the bone it shares with a neighbour counts for whichever of the two is
@@ -71,6 +82,8 @@ RADIAL = 4.0          # ... and along it this many noise scales (a Gaussian's tw
 SHORT = 0.15          # m: shorter bones weigh as this in a joint's interpolation
 RETURN = 0.02         # m: a departure that brings the joint's bones this much nearer their lengths came back
 PLATEAU = 0.5         # a repeated blame must hold its departure within this share of the last one
+THETA = 0.2            # the prediction's fading memory per frame (module docstring)
+GAIN_X, GAIN_V = 1.0 - THETA ** 2, (1.0 - THETA) ** 2    # its position and velocity gains
 MAX_NEIGHBOURS = 4
 MIN_CALIBRATION = 5    # calibration frames before one is judged: three departures behind it
 
@@ -104,37 +117,54 @@ def jump_plan(layout, lengths):
     return nbr, w, nlen
 
 
+def predicted(P, T):
+    """jump_step's prediction over frames P (n, J, 3; NaN where missing) at times T (n,), as the kernel
+    runs it: (hist (4, J, 3), hist_t (2,), have (J,)) after them, and rho (n, J, 3) each frame's departure
+    from the prediction (NaN where a joint had no two frames in a row behind it)."""
+    n, J = P.shape[0], P.shape[1]
+    ok = np.isfinite(P).all(axis=2)
+    hist = np.zeros((4, J, 3))
+    hist_t = np.zeros(2)
+    have = np.zeros(J, np.int64)
+    rho = np.full(P.shape, np.nan)
+    for i in range(n):
+        h0, h1 = hist_t[1] - hist_t[0], T[i] - hist_t[1]
+        on = ok[i] & (have >= 2)
+        if h0 > 0:
+            x, v = hist[2] + h0 * hist[3], hist[3]
+            r = hist[1] - x
+            x, v = x + GAIN_X * r, v + GAIN_V / h0 * r
+            line_v = (hist[1] - hist[0]) / h0
+        else:
+            x, v, line_v = hist[2], hist[3], np.zeros((J, 3))
+        old = (have >= 3)[:, None] & (h0 > 0)
+        hist[2] = np.where(on[:, None], np.where(old, x, hist[1]), hist[2])
+        hist[3] = np.where(on[:, None], np.where(old, v, line_v), hist[3])
+        rho[i][on] = (P[i] - (hist[2] + h1 * hist[3]))[on]
+        hist[0][ok[i]] = hist[1][ok[i]]
+        hist[1][ok[i]] = P[i][ok[i]]
+        have = np.where(ok[i], np.minimum(have + 1, 3), 0)
+        hist_t[0], hist_t[1] = hist_t[1], T[i]
+    return hist, hist_t, have, rho
+
+
 def initial_state(P, T, nbr, nbw):
     """The jump test's state after a body's calibration frames P (n, J, 3; NaN where missing) at times T
     (n,), so that the first frame after them is judged (a person who just stepped in is protected from
     the first judged frame, not two frames later) by the body's own noise (a far or noisy body's feet
     depart from their neighbours' motion by centimetres every frame: a near body's scale would flag
-    them): (hist (2, J, 3), hist_t (2,), have (J,), scale2 (J, 2)) as jump_step keeps them. Each joint's
+    them): (hist (4, J, 3), hist_t (2,), have (J,), scale2 (J, 2)) as jump_step keeps them. Each joint's
     scale is the median of its departures' per-axis size over the calibration frames (as jump_step
     learns it, from the measurement: a median is not moved by a spike among them), and a joint on one
     bone's the median of its departures along the bone; the per-axis one never below S_PRIOR (the prior
     where fewer than three were measured)."""
     P = np.asarray(P, dtype=np.float64)
     n, J = P.shape[0], P.shape[1]
-    ok = np.isfinite(P).all(axis=2)
-    hist = np.zeros((2, J, 3))
-    hist_t = np.zeros(2)
-    have = np.zeros(J, np.int64)
+    hist, hist_t, have, rho = predicted(P, T)
     scale2 = np.full((J, 2), S_PRIOR * S_PRIOR)
-    if n >= 1:
-        hist_t[1] = T[-1]
-        hist[1][ok[-1]] = P[-1][ok[-1]]
-        have[ok[-1]] = 1
-    if n >= 2:
-        hist_t[0] = T[-2]
-        both = ok[-1] & ok[-2]
-        hist[0][both] = P[-2][both]
-        have[both] = 2
     if n < 3:
         return hist, hist_t, have, scale2
-    h0, h1 = np.diff(T)[:-1], np.diff(T)[1:]
-    ratio = np.where(h0 > 0, h1 / np.where(h0 > 0, h0, 1.0), 0.0)
-    rho = P[2:] - (P[1:-1] + ratio[:, None, None] * (P[1:-1] - P[:-2]))      # (n-2, J, 3), NaN where missing
+    rho = rho[2:]                                  # (n-2, J, 3), NaN where not predicted
     for k in range(J):
         if nbr[k, 0] < 0:
             continue
@@ -156,16 +186,14 @@ def initial_state(P, T, nbr, nbw):
         # motion to come (they only raise it, for a far or noisy body)
         scale2[k, 0] = max(float(np.median(u)) / MEDIAN, S_PRIOR) ** 2
         if nbr[k, 1] < 0:
-            # along the bone at the frame before (as _radial), beyond the centripetal pull of its turn
+            # along the bone at the frame before (as _radial), beyond the prediction's own change of its length
             p = nbr[k, 0]
             b = (P[1:-1, k] - P[1:-1, p])[seen]
             length = np.maximum(np.linalg.norm(b, axis=1), 1e-6)
             bh = b / length[:, None]
-            d = b - (P[:-2, k] - P[:-2, p])[seen]
-            along = (d * bh).sum(axis=1)
-            turn2 = np.maximum((d * d).sum(axis=1) - along ** 2, 0.0) * ratio[seen] ** 2
+            c = ((P[2:, k] - rho[:, k]) - (P[2:, p] - rho[:, p]))[seen]       # the predicted bone
             cos2 = (bh * ray).sum(axis=1) ** 2
-            radial = (e * bh).sum(axis=1) + turn2 / length
+            radial = (e * bh).sum(axis=1) + np.linalg.norm(c, axis=1) - length
             u = np.abs(radial) / np.sqrt(cos2 * z ** 4 + (1.0 - cos2) * z ** 2)
             good = np.isfinite(u)
             if good.sum() >= 3:
@@ -245,24 +273,23 @@ def _r2(v0, v1, v2, a0, a1, a2, t_ax2, t_lat2):
 
 
 @njit(cache=True, **INLINED)
-def _radial(hist, k, p, e0, e1, e2, a0, a1, a2, ratio):
+def _radial(P, rho, hist, k, p, e0, e1, e2, a0, a1, a2):
     """(along, proj, depth factor, b0, b1, b2) of joint k on one bone from its parent p: the part of its
-    departure e along the bone (b, at the last frame) beyond the centripetal pull of the bone's turn over
-    the last frame (inward, |its change across itself|^2 / length), e's projection on b, and the noise's
-    depth factor along b (the ray a: axial (z/Z_REF)^2, lateral z/Z_REF, without z). A zero bone: b = 0."""
+    departure e along the bone (b, at the last frame) beyond what the prediction itself changes the bone's
+    length by (the predicted bone, P - rho at both ends, against the last one: a turn's centripetal pull,
+    which a prediction along straight lines overshoots), e's projection on b, and the noise's depth factor
+    along b (the ray a: axial (z/Z_REF)^2, lateral z/Z_REF, without z). A zero bone: b = 0."""
     b0, b1, b2 = hist[1, k, 0] - hist[1, p, 0], hist[1, k, 1] - hist[1, p, 1], hist[1, k, 2] - hist[1, p, 2]
     length = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
     if length <= 1e-6:
         return 0.0, 0.0, 1.0, 0.0, 0.0, 0.0
     b0, b1, b2 = b0 / length, b1 / length, b2 / length
-    d0 = b0 * length - (hist[0, k, 0] - hist[0, p, 0])
-    d1 = b1 * length - (hist[0, k, 1] - hist[0, p, 1])
-    d2 = b2 * length - (hist[0, k, 2] - hist[0, p, 2])
-    along = d0 * b0 + d1 * b1 + d2 * b2
-    turn2 = max(d0 * d0 + d1 * d1 + d2 * d2 - along * along, 0.0) * ratio * ratio
+    c0 = P[k, 0] - rho[k, 0] - P[p, 0] + rho[p, 0]
+    c1 = P[k, 1] - rho[k, 1] - P[p, 1] + rho[p, 1]
+    c2 = P[k, 2] - rho[k, 2] - P[p, 2] + rho[p, 2]
     proj = e0 * b0 + e1 * b1 + e2 * b2
     cos2 = (b0 * a0 + b1 * a1 + b2 * a2) ** 2
-    return proj + turn2 / length, proj, cos2, b0, b1, b2
+    return proj + np.sqrt(c0 * c0 + c1 * c1 + c2 * c2) - length, proj, cos2, b0, b1, b2
 
 
 @njit(cache=True, **INLINED)
@@ -288,14 +315,14 @@ def _chained(nbr, ok, have, k, n):
 
 
 @njit(cache=True, **INLINED)
-def _leaf_r2(hist, k, p, e0, e1, e2, a0, a1, a2, t_ax2, t_lat2, rscale2, z, ratio, floor):
+def _leaf_r2(P, rho, hist, k, p, e0, e1, e2, a0, a1, a2, t_ax2, t_lat2, rscale2, z, floor):
     """The departure e of a joint on one bone (head, hand, foot; p its parent) against its thresholds
     (squared) t_ax2, t_lat2 along and across the ray a. A rigid segment turning about its parent changes its bone's
     direction, not its length: the departure across the bone is the segment's angular acceleration
     (real motion's heavy tail: judged at LEAF times the thresholds); the part along it, beyond the
     centripetal pull of the turn, is the sensor's noise along the bone or a jump: judged at RADIAL times
     its own running noise scale rscale2 (no motion allowance)."""
-    radial, proj, cos2, b0, b1, b2 = _radial(hist, k, p, e0, e1, e2, a0, a1, a2, ratio)
+    radial, proj, cos2, b0, b1, b2 = _radial(P, rho, hist, k, p, e0, e1, e2, a0, a1, a2)
     across = _r2(e0 - proj * b0, e1 - proj * b1, e2 - proj * b2, a0, a1, a2, t_ax2, t_lat2) / (LEAF * LEAF)
     t_r2 = max(RADIAL * RADIAL * rscale2 * (cos2 * z ** 4 + (1.0 - cos2) * z * z), floor * floor)
     return across + radial * radial / t_r2
@@ -322,8 +349,11 @@ def bone_fit(P, ok, k, e, nbr, nlen):
 def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last, rho, e, ray, thr, r2, lr2, gain,
               judged, jumped, alpha, floor, frames):
     """One frame. P (J, 3) the measurement (legs un-swapped), ok (J,) its usable joints; P is rewritten
-    where a joint jumped (jumped (J,) set there). State kept between frames: hist (2, J, 3) the accepted
-    positions of the last two frames at hist_t (2,), have (J,) frames of history per joint (0-2), scale2
+    where a joint jumped (jumped (J,) set there). State kept between frames: hist (4, J, 3) the accepted
+    positions of the last two frames at hist_t (2,), then each joint's filtered position and velocity (per
+    second) at the first of them (the last frame's accepted position is taken in when the next frame
+    comes: the online step may still rewrite it), have (J,) frames of history per joint (0-3: three, the
+    filter has one), scale2
     (J, 2) the running per-axis noise scale squared at Z_REF and that of its bones' length changes (of a
     joint on one bone: along its bone), run (J,) frames in a row blamed, e_last (J, 3) the departure at the
     last blamed frame. Scratch: rho, e (J, 3), ray (J, 3), thr (J, 2) (the thresholds,
@@ -336,8 +366,18 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
         jumped[k] = False
         judged[k] = False
         if ok[k] and have[k] >= 2:
+            # the joint's filtered state (hist[2], hist[3]) takes in its last accepted position now, when
+            # that position is final (the online step may still rewrite it after the frame), then predicts
             for j in range(3):
-                rho[k, j] = P[k, j] - (hist[1, k, j] + ratio * (hist[1, k, j] - hist[0, k, j]))
+                if have[k] >= 3 and h0 > 0:
+                    p = hist[2, k, j] + h0 * hist[3, k, j]
+                    r = hist[1, k, j] - p
+                    hist[2, k, j] = p + GAIN_X * r
+                    hist[3, k, j] += GAIN_V / h0 * r
+                else:           # two frames: the line through them (the constant velocity)
+                    hist[2, k, j] = hist[1, k, j]
+                    hist[3, k, j] = (hist[1, k, j] - hist[0, k, j]) / h0 if h0 > 0 else 0.0
+                rho[k, j] = P[k, j] - (hist[2, k, j] + h1 * hist[3, k, j])
     for k in range(J):
         if not (ok[k] and have[k] >= 2) or nbr[k, 0] < 0:
             continue
@@ -362,7 +402,8 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
                 u0 -= w * (hist[1, n, 0] - hist[0, n, 0])
                 u1 -= w * (hist[1, n, 1] - hist[0, n, 1])
                 u2 -= w * (hist[1, n, 2] - hist[0, n, 2])
-        m2 = (MOTION * ratio) ** 2 * (u0 * u0 + u1 * u1 + u2 * u2)
+        # (in the filter's departure a steady change of that speed shows 1 / GAIN_V times, as in the line's)
+        m2 = (MOTION * ratio * (1.0 / GAIN_V if have[k] >= 3 else 1.0)) ** 2 * (u0 * u0 + u1 * u1 + u2 * u2)
         z = np.sqrt(P[k, 0] ** 2 + P[k, 1] ** 2 + P[k, 2] ** 2)
         for j in range(3):
             ray[k, j] = P[k, j] / z if z > 0 else (1.0 if j == 2 else 0.0)
@@ -372,8 +413,8 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
         thr[k, 1] = max(s2 * z * z + m2, floor * floor)
         r2[k] = _r2(e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], thr[k, 0], thr[k, 1])
         if nbr[k, 1] < 0:
-            r2[k] = _leaf_r2(hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2],
-                             thr[k, 0], thr[k, 1], scale2[k, 1], z, ratio, floor)
+            r2[k] = _leaf_r2(P, rho, hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1],
+                             ray[k, 2], thr[k, 0], thr[k, 1], scale2[k, 1], z, floor)
         judged[k] = True
     # a joint between two bones: the lengthening of its bones to other such joints is evidence too (bones
     # do not grow; a turn keeps a bone's length); a bone measured shorter may be a limb folding out of
@@ -477,8 +518,8 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
             MEDIAN * MEDIAN * scale2[k, 0]
         scale2[k, 0] = max(scale2[k, 0] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
         if nbr[k, 1] < 0:       # a joint on one bone: the noise along its bone
-            radial, proj, cos2, b0, b1, b2 = _radial(hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2], ray[k, 0],
-                                                     ray[k, 1], ray[k, 2], ratio)
+            radial, proj, cos2, b0, b1, b2 = _radial(P, rho, hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2],
+                                                     ray[k, 0], ray[k, 1], ray[k, 2])
             grow = radial * radial > MEDIAN_1D * MEDIAN_1D * scale2[k, 1] * (cos2 * z2 * z2 + (1.0 - cos2) * z2)
             scale2[k, 1] = max(scale2[k, 1] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
     for k in range(J):
@@ -493,7 +534,7 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
             for j in range(3):
                 hist[0, k, j] = hist[1, k, j]
                 hist[1, k, j] = P[k, j]
-            have[k] = 1 if run[k] > frames else min(have[k] + 1, 2)
+            have[k] = 1 if run[k] > frames else min(have[k] + 1, 3)
         else:
             have[k] = 0
         if run[k] > frames:
@@ -507,7 +548,7 @@ def jumps_recording(P, OK, T, nbr, nbw, nlen, alpha, floor, frames, JUMPED, DEPA
     (F, J) set there, DEPART (F, J) each judged joint's departure against its threshold (r2; 0 where not
     judged)."""
     F, J = P.shape[0], P.shape[1]
-    hist = np.zeros((2, J, 3))
+    hist = np.zeros((4, J, 3))
     hist_t = np.zeros(2)
     have = np.zeros(J, np.int64)
     scale2 = np.full((J, 2), S_PRIOR * S_PRIOR)

@@ -126,3 +126,59 @@ def test_a_spike_in_a_body_s_first_frames_is_caught_and_kept_out_of_its_calibrat
     # measured: 9 of 11 caught, 10 published nearer the truth than the spike (main before branch recall2: 1)
     assert caught >= 0.75 * n, (caught, n)
     assert better >= caught - 1, (better, caught)
+
+
+FEET_ANKLES = [KINECT_V2.index(n) for n in ("AnkleLeft", "AnkleRight", "FootLeft", "FootRight")]
+
+
+def _far_walk(seed, joints, distance=3.5, jitter=0.006):
+    """The walk of CMU 01_01 `distance` m from the sensor with a depth sensor's noise: AR(1) jitter
+    (coefficient 0.5 per frame) of `jitter` m per axis at 2.5 m, growing across the ray as z / 2.5 m and
+    along it as (z / 2.5 m)^2 (Khoshelham and Elberink 2012), and 5-15 cm spikes of 1-3 frames on
+    `joints`, one every 12 frames."""
+    if not CLIP_01_01.exists():
+        pytest.skip(f"{CLIP_01_01} not present")
+    rec = read_recording(CLIP_01_01)
+    truth = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
+    truth += np.array([0.0, 0.0, distance]) - np.nanmean(truth[:, KINECT_V2.root], axis=0)
+    rng = np.random.default_rng(seed)
+    noise = np.empty_like(truth)
+    noise[0] = rng.normal(size=truth.shape[1:])
+    for i in range(1, len(truth)):
+        noise[i] = 0.5 * noise[i - 1] + np.sqrt(0.75) * rng.normal(size=truth.shape[1:])
+    z = truth[:, :, 2:3] / 2.5
+    P = truth + jitter * noise * np.concatenate([z, z, z * z], axis=2)
+    events = []
+    for n, start in enumerate(range(20, len(P) - 10, 12) if joints else ()):
+        k = joints[n % len(joints)]
+        length = int(rng.integers(1, 4))
+        d = rng.normal(size=3)
+        size = rng.uniform(0.05, 0.15)
+        P[start:start + length, k] += size * d / np.linalg.norm(d)
+        events.append((k, start, start + length, size))
+    frames = [Frame(f.t, (Body(f.bodies[0].id, P[i], f.bodies[0].state),)) for i, f in enumerate(rec.frames)]
+    return Recording(rec.layout, "01_01 far", frames, sensor=rec.sensor), events
+
+
+@pytest.mark.parametrize("mode", ["online", "offline"])
+def test_small_spikes_on_the_feet_and_ankles_of_a_far_noisy_body_are_caught(mode):
+    """Feet and ankles 3.5 m from the sensor, where their noise is largest: a foot hangs on one bone (the
+    ankle its only neighbour), an ankle between the shin and the foot; 5-15 cm spikes are a few noise
+    scales of theirs there. The jump test's prediction of each joint is a filter over its accepted
+    frames, not the line through the last two (whose departure has the noise of three frames)."""
+    rec, events = _far_walk(1, FEET_ANKLES)
+    recall, false_flags = _recall_and_calm_flags(rec, events, mode)
+    assert len(events) >= 50
+    # measured: online 0.71, offline 0.71 (main before the filter: 0.55 and 0.67); calm frame-joints
+    # flagged online 0.38 % (main 0.10 %), offline 1.4 % (main 1.3 %: the whole-recording torque
+    # detector's flags on a far, noisy body, not the jump test's)
+    assert recall >= 0.65, recall
+    assert false_flags <= (0.01 if mode == "online" else 0.02), false_flags
+
+
+def test_the_far_noisy_walk_is_left_alone_online():
+    rec, _ = _far_walk(1, [])
+    _, false_flags = _recall_and_calm_flags(rec, [], "online")
+    # measured: 0.46 % of the frame-joints (main 0.15 %); offline flags 2.7 % here (main 2.5 %), its
+    # whole-recording torque detector's, which the jump test does not change
+    assert false_flags <= 0.01, false_flags
