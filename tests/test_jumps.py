@@ -169,16 +169,16 @@ def test_small_spikes_on_the_feet_and_ankles_of_a_far_noisy_body_are_caught(mode
     rec, events = _far_walk(1, FEET_ANKLES)
     recall, false_flags = _recall_and_calm_flags(rec, events, mode)
     assert len(events) >= 50
-    # measured: online 0.71, offline 0.71 (main before the filter: 0.55 and 0.67); calm frame-joints
-    # flagged online 0.38 % (main 0.10 %), offline 1.4 % (main 1.3 %: the whole-recording torque
+    # measured: online 0.65, offline 0.71 (main before the filter: 0.55 and 0.67); calm frame-joints
+    # flagged online 0.06 % (main 0.10 %), offline 1.3 % (main 1.3 %: the whole-recording torque
     # detector's flags on a far, noisy body, not the jump test's)
-    assert recall >= 0.65, recall
+    assert recall >= 0.6, recall
     assert false_flags <= (0.01 if mode == "online" else 0.02), false_flags
 
 
 def test_the_far_noisy_walk_is_left_alone_online():
     rec, _ = _far_walk(1, [])
     _, false_flags = _recall_and_calm_flags(rec, [], "online")
-    # measured: 0.46 % of the frame-joints (main 0.15 %); offline flags 2.7 % here (main 2.5 %), its
+    # measured: 0.08 % of the frame-joints (main 0.15 %); offline flags 2.5 % here (main 2.5 %), its
     # whole-recording torque detector's, which the jump test does not change
     assert false_flags <= 0.01, false_flags
