@@ -18,8 +18,11 @@ judged on its own evidence, one frame at a time, causally:
   SHRINK_FRAMES frames in a row; a shrink below SHRINK_ALONE counts only where pushing the limb back
   out (below) explains its first bone too. The running moments learn from trusted frames, winsorised at
   SHRINK_LEARN standard deviations, so that a slow drift below the bar cannot teach the limb that it is
-  that short. The sensor calling every joint of the limb INFERRED is weak evidence only: it lowers the
-  bar by INFERRED_EASE.
+  that short. Until those moments hold SHRINK_KNOWN of weight (0.45 s), a body that just entered is
+  judged against its calibrated lengths, each known to LENGTH_FLOOR, and a shrink counts only beyond
+  SHRINK_ALONE and where the push-out explains the first bone (a collapse in a body's first frames is
+  caught as later ones are). The sensor calling every joint of the limb INFERRED is weak evidence only:
+  it lowers the bar by INFERRED_EASE.
 The evidence ends, and with it the repair, the frame the measurement is plausible again (the limb moves
 relative to its carrier again; the shrink is back below SHRINK_RELEASE of the bar) or at the horizon,
 after which the limb is followed as measured until its evidence has cleared once. For QUIET_FRAMES after a
@@ -300,7 +303,10 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             frozen_n[i] = 0
         elif frozen_n[i] > 0 or (speed[i] > MOVING and cmove > CARRIER_MOVING):
             frozen_n[i] += 1        # a candidate: it was moving, and its carrier still moves
-        shrunk = nprev[i] >= 2 and sh_w[i] >= SHRINK_KNOWN and shrink > bar
+        # until the limb's own spread is known (SHRINK_KNOWN), a shrink beyond SHRINK_ALONE counts where pushing
+        # the limb back out explains its first bone (a body that just entered is protected from its first frames)
+        known = sh_w[i] >= SHRINK_KNOWN
+        shrunk = nprev[i] >= 2 and shrink > bar and (known or shrink > SHRINK_ALONE)
         first = 0.0                 # the first bone's recent length, where it is needed
         if (shrunk or on[i]) and sh_w[i] > 0:
             k = limb_joint[i, 0]
@@ -308,9 +314,9 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
                 (1.0 - sh_mean[i, 0] / sh_w[i])
         # (n and the flag as plain int64 and bool: numba compiles a helper once per literal value it is
         # called with, and once more for n's literal 0 seen before its loop is typed)
-        if shrunk and shrink <= SHRINK_ALONE and not _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok,
-                                                               1.0 - shrink, sigma, first, np.int64(n), occl,
-                                                               np.bool_(False)):
+        if shrunk and (shrink <= SHRINK_ALONE or not known) and \
+                not _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, 1.0 - shrink, sigma, first,
+                              np.int64(n), occl, np.bool_(False)):
             shrunk = False
         shrunk_n[i] = shrunk_n[i] + 1 if shrunk else 0
         if on[i]:

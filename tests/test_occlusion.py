@@ -10,9 +10,11 @@ import pytest
 from physkel.drivers.files import read_recording
 from physkel.dynamics.frames import CAUSE_OCCLUDED, REPAIRED, Body, Frame, Recording
 from physkel.dynamics.layouts import KINECT_V2
-from physkel.dynamics.occlusion import limb_plan
+from physkel.dynamics.occlusion import FREEZE_FRAMES, limb_plan
 from physkel.dynamics.offline import Settings, correct_recording
 from physkel.dynamics.online import OnlineSettings, Pipeline
+
+from conftest import SHARED_DATA
 
 WAVE = Path(__file__).resolve().parents[1] / "service" / "samples" / "Ges01_wavehand.csv"   # in the repository
 ARM = [KINECT_V2.index(n) for n in ("ElbowRight", "WristRight", "HandRight", "HandTipRight", "ThumbRight")]
@@ -123,3 +125,127 @@ def test_limb_plan_every_layout():
         for c, js in zip(carrier, joints):
             below = [k for k in js if k >= 0]
             assert len(below) >= 2 and all(layout.modelled[k] for k in below)
+
+
+# ---------------------------------------------------------------- a shared clip: CMU 01_01, a real walk
+CLIP_01_01 = SHARED_DATA / "mocap/cmu/cmu_fairmotion/01_01.bvh"
+LEG_R = [KINECT_V2.index(n) for n in ("KneeRight", "AnkleRight", "FootRight")]
+LEG_L = [KINECT_V2.index(n) for n in ("KneeLeft", "AnkleLeft", "FootLeft")]
+ARM_L = [KINECT_V2.index(n) for n in ("ElbowLeft", "WristLeft", "HandLeft", "HandTipLeft", "ThumbLeft")]
+ARM_R = [KINECT_V2.index(n) for n in ("ElbowRight", "WristRight", "HandRight", "HandTipRight", "ThumbRight")]
+HIP_R, SHOULDER_L = KINECT_V2.index("HipRight"), KINECT_V2.index("ShoulderLeft")
+WALK_STARTS, WALK_LENGTH = (60, 150, 300, 450), 30      # frames (30 Hz): four 1 s occlusions across the walk
+
+
+@pytest.fixture(scope="module")
+def walk():
+    """CMU 01_01 (23 s of optical mocap: walking, turning, climbing) 2.5 m from the sensor with 3 mm of
+    jitter, as tests/test_jumps.py places it: what the sensor saw, before any occlusion."""
+    if not CLIP_01_01.exists():
+        pytest.skip(f"{CLIP_01_01} not present")
+    rec = read_recording(CLIP_01_01)
+    P = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
+    P += np.array([0.0, 0.0, 2.5]) - np.nanmean(P[:, KINECT_V2.root], axis=0)
+    P += np.random.default_rng(0).normal(0.0, 0.003, P.shape)
+    return rec, P
+
+
+def _walk_inject(P, mode, start, limb, other, carrier, length=WALK_LENGTH):
+    """benchmarks/corrupt.py's occlusions: frozen on the carrier, drifting 25 % of the way toward the same
+    joints of the other limb (6-frame smoothstep onset), or collapsing 70 % of the way to `carrier`."""
+    Q = P.copy()
+    span = slice(start, start + length)
+    if mode == "freeze":
+        Q[span, limb] = Q[span, carrier, None] + (P[start - 1, limb] - P[start - 1, carrier])
+        return Q
+    if mode == "drift-limb":
+        x = np.minimum(1.0, np.arange(1, length + 1) / DRIFT_ONSET)
+        w = DRIFT * x * x * (3.0 - 2.0 * x)
+        target = P[span][:, other]
+    else:
+        w = 0.7 * np.minimum(1.0, np.arange(1, length + 1) / 3.0)
+        target = P[span, carrier, None]
+    Q[span, limb] = (1 - w[:, None, None]) * P[span][:, limb] + w[:, None, None] * target
+    return Q
+
+
+def _walk_run(rec, Q, method, absent=0):
+    """The walk with positions Q corrected by `method`; no body in its first `absent` frames."""
+    frames = [Frame(f.t, () if n < absent else (Body(0, q, f.bodies[0].state),))
+              for n, (f, q) in enumerate(zip(rec.frames, Q))]
+    r = Recording(rec.layout, "01_01 occluded", frames, sensor=rec.sensor)
+    out = (Pipeline(OnlineSettings(), r.layout).run(r) if method == "online" else correct_recording(r, Settings())[0])
+    J = np.stack([f.bodies[0].joints if f.bodies else np.full((KINECT_V2.n_joints, 3), np.nan) for f in out])
+    C = np.stack([f.bodies[0].cause if f.bodies else np.zeros(KINECT_V2.n_joints, np.uint16) for f in out])
+    return J, C
+
+
+def _walk_errors(walk, mode, limb, other, carrier, method):
+    """(raw mm, corrected mm, first occluded flag per event (frames after its start; -1 none), share of
+    its frames flagged): the limb's modelled joints over the occluded frames, against what the sensor saw."""
+    rec, P = walk
+    raw = out = 0.0
+    first, share = [], []
+    for start in WALK_STARTS:
+        Q = _walk_inject(P, mode, start, limb, other, carrier)
+        J, C = _walk_run(rec, Q, method)
+        span, scored = slice(start, start + WALK_LENGTH), limb[:3]
+        raw += np.linalg.norm(Q[span][:, scored] - P[span][:, scored], axis=-1).mean() * 1000 / len(WALK_STARTS)
+        out += np.linalg.norm(J[span][:, scored] - P[span][:, scored], axis=-1).mean() * 1000 / len(WALK_STARTS)
+        hit = ((C[span][:, scored] & CAUSE_OCCLUDED) > 0).any(axis=1)
+        first.append(int(np.argmax(hit)) if hit.any() else -1)
+        share.append(hit.mean())
+    return raw, out, np.array(first), np.array(share)
+
+
+@pytest.mark.parametrize("method", ["online", "offline"])
+@pytest.mark.parametrize("limb", ["leg", "arm"])
+def test_walk_frozen_limb_flagged_within_three_frames_and_predicted(walk, method, limb):
+    """A leg or an arm frozen on its hip or shoulder for 1 s while the body walks: taken for frozen on the
+    freeze's third frame (FREEZE_FRAMES; its first frames are still right as held) and predicted well
+    within the frozen limb's error. Measured: online leg 87 vs 156 mm raw, arm 73 vs 149 mm; offline 77
+    and 74 mm; every event flagged from its 3rd frame."""
+    js, other, carrier = (LEG_R, LEG_L, HIP_R) if limb == "leg" else (ARM_L, ARM_R, SHOULDER_L)
+    raw, out, first, share = _walk_errors(walk, "freeze", js, other, carrier, method)
+    assert ((first >= 0) & (first <= FREEZE_FRAMES - 1)).all(), first
+    assert share.min() > 0.9, share
+    assert out < 0.65 * raw, f"{method} {limb}: frozen {out:.0f} mm vs raw {raw:.0f} mm"
+
+
+@pytest.mark.parametrize("method", ["online", "offline"])
+def test_walk_drift_toward_the_other_limb_is_left_as_measured(walk, method):
+    """A leg drifting 25 % of the way toward the other leg (the sweep's drift-limb): its bones keep their
+    lengths to within about one standard deviation of their own noise, and its motion is one a leg makes
+    (a common slide toward the other limb is as frequent on clean walking frames as during such an onset:
+    docs/accuracy.md), so it is not taken for an occlusion: published as measured, no worse than raw
+    (measured: 56.4 mm raw, 56.5 online and 56.6 offline)."""
+    raw, out, first, share = _walk_errors(walk, "drift-limb", LEG_R, LEG_L, HIP_R, method)
+    assert (first == -1).all(), first
+    assert out < raw + 2.0, f"{method}: drifting leg {out:.0f} mm vs raw {raw:.0f} mm"
+
+
+@pytest.mark.parametrize("method", ["online", "offline"])
+def test_walk_collapse_at_a_body_entry_is_caught_at_once(walk, method):
+    """A body that enters the view 1 s into the recording and whose arm collapses into the torso on its
+    12th frame (4 frames after its calibration, long before the limb's own length spread is known):
+    judged against the calibrated lengths and the push-out model (occlusion._shrink, SHRINK_ALONE), so
+    flagged by its third frame (SHRINK_FRAMES after the ramp's first frame) and pushed back out. Measured:
+    online 55 mm vs 271 mm raw (flagged from its 3rd frame), offline 5 mm (from its 2nd)."""
+    rec, P = walk
+    absent, start = 30, 42
+    spine_mid = KINECT_V2.index("SpineMid")
+    Q = _walk_inject(P, "collapse", start, ARM_L, ARM_R, spine_mid)
+    J, C = _walk_run(rec, Q, method, absent=absent)
+    span, scored = slice(start, start + WALK_LENGTH), ARM_L[:3]
+    hit = ((C[span][:, scored] & CAUSE_OCCLUDED) > 0).any(axis=1)
+    raw = np.linalg.norm(Q[span][:, scored] - P[span][:, scored], axis=-1).mean() * 1000
+    out = np.linalg.norm(J[span][:, scored] - P[span][:, scored], axis=-1).mean() * 1000
+    assert hit[:3].any() and hit.mean() > 0.9, hit
+    assert out < 0.3 * raw, f"{method}: collapse at entry {out:.0f} mm vs raw {raw:.0f} mm"
+
+
+@pytest.mark.parametrize("method", ["online", "offline"])
+def test_walk_clean_no_occlusion(walk, method):
+    rec, P = walk
+    _, C = _walk_run(rec, P, method)
+    assert ((C & CAUSE_OCCLUDED) > 0).sum() == 0
