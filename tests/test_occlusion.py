@@ -1,7 +1,10 @@
 """Occluded limbs (dynamics.occlusion) on a real Kinect v2 recording: an arm frozen on its shoulder,
 collapsed into the torso or drifting toward it, injected as benchmarks/corrupt.py does, is detected and
 predicted closer to what the sensor really saw than holding it (the raw frozen arm) or letting it
-collapse or drift; a recording without occlusions is left alone; a freeze's release is immediate."""
+collapse or drift; a recording without occlusions is left alone; a freeze's release is immediate. On a
+shared walk (CMU 01_01): a frozen leg or arm flagged within three frames and predicted, a drift toward
+the other leg left as measured (it is not detectable: docs/accuracy.md), a collapse in the first frames
+of a body that enters mid-recording caught at once, and no flag on the clean walk."""
 from pathlib import Path
 
 import numpy as np
