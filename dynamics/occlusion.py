@@ -19,9 +19,9 @@ judged on its own evidence, one frame at a time, causally:
   out (below) explains its first bone too. The running moments learn from trusted frames, winsorised at
   SHRINK_LEARN standard deviations, so that a slow drift below the bar cannot teach the limb that it is
   that short. Until those moments hold SHRINK_KNOWN of weight (0.45 s), a body that just entered is
-  judged against its calibrated lengths, each known to LENGTH_FLOOR, and a shrink counts only beyond
-  SHRINK_ALONE and where the push-out explains the first bone (a collapse in a body's first frames is
-  caught as later ones are). The sensor calling every joint of the limb INFERRED is weak evidence only:
+  judged from its first trusted frame on (each bone's length known to LENGTH_FLOOR at best), and a
+  shrink counts only beyond SHRINK_ALONE and where the push-out explains the first bone (a collapse in a
+  body's first frames is caught as later ones are). The sensor calling every joint of the limb INFERRED is weak evidence only:
   it lowers the bar by INFERRED_EASE.
 The evidence ends, and with it the repair, the frame the measurement is plausible again (the limb moves
 relative to its carrier again; the shrink is back below SHRINK_RELEASE of the bar) or at the horizon,

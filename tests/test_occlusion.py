@@ -231,7 +231,7 @@ def test_walk_drift_toward_the_other_limb_is_left_as_measured(walk, method):
 def test_walk_collapse_at_a_body_entry_is_caught_at_once(walk, method):
     """A body that enters the view 1 s into the recording and whose arm collapses into the torso on its
     12th frame (4 frames after its calibration, long before the limb's own length spread is known):
-    judged against the calibrated lengths and the push-out model (occlusion._shrink, SHRINK_ALONE), so
+    judged from its first trusted frame, beyond SHRINK_ALONE where the push-out model explains it, so
     flagged by its third frame (SHRINK_FRAMES after the ramp's first frame) and pushed back out. Measured:
     online 55 mm vs 271 mm raw (flagged from its 3rd frame), offline 5 mm (from its 2nd)."""
     rec, P = walk
