@@ -29,6 +29,7 @@ from .numba_cache import CALLEE_ONLY, configure
 from .occlusion import OCCL_PUSHED, limb_step
 from .orientation import orient_pose
 from .rotations import quat_to_rot
+from .stage_call import call
 from .swaps import swap_step
 
 configure()
@@ -92,22 +93,23 @@ def step(s, P_in, trk, t):
     its state s (dynamics.online_state); the result is in s.joints32, s.raw32, s.state_out, s.torque32
     and s.threshold32.
     Returns DUPLICATE if the frame repeated the last one's time (outputs unchanged), RESTARTED if the
-    body's motion state was restarted, else STEPPED."""
-    sanitise(s, P_in, trk)
-    status = restart(s, t)
+    body's motion state was restarted, else STEPPED. Each stage is called through its pointer in
+    s.stage_addr (dynamics.stage_call): the step's compile does not compile the stages again."""
+    call(sanitise, s, (P_in, trk))
+    status = call(restart, s, (t,))
     if status == DUPLICATE:
         return status
-    judged = measure(s, t)
-    measured_torques(s, judged)
-    if detect(s, judged):
-        attribute(s, t)
-        if point_repair(s):
-            measured_torques(s, judged)
-    learn(s, t, judged)
-    advance_modes(s, t)
-    simulate(s, t, judged)
-    blend(s, t)
-    publish(s, trk)
+    judged = call(measure, s, (t,))
+    call(measured_torques, s, (judged,))
+    if call(detect, s, (judged,)):
+        call(attribute, s, (t,))
+        if call(point_repair, s, ()):
+            call(measured_torques, s, (judged,))
+    call(learn, s, (t, judged))
+    call(advance_modes, s, (t,))
+    call(simulate, s, (t, judged))
+    call(blend, s, (t,))
+    call(publish, s, (trk,))
     return status
 
 

@@ -5,13 +5,13 @@ compiler mid-stream, and a first start that takes seconds must show what it is d
 The work is a list of units, each compiling a few kernels for their exact argument types, which follow
 from the body kernel's type (dynamics.online_state.kernel_type), so nothing waits for a body to exist.
 The heavy shared callees (hybrid ABA, RNEA, the IK frame) are units of their own that the stages calling
-them wait for, so that no kernel is compiled twice; the online step, which links every stage, comes
-after them, then what only the calibration needs. With jobs > 1 a second process, started at once, takes
-units from the same list: each process claims the first unit whose dependencies are done (an exclusive
-file per unit in a scratch folder) and compiles it into the shared cache, from which the other process
-then loads it; the calibration's kernels are left to the second process while it runs, which compiles
-them while this one compiles the step. Then this process calibrates a synthetic person and steps it
-through a Pipeline: the check that nothing is left to compile.
+them wait for, so that no kernel is compiled twice. The online step calls its stages through pointers
+(dynamics.stage_call) and so needs none of them compiled: it comes first, in this process; what only the
+calibration needs comes last. With jobs > 1 a second process, started at once, takes units from the same
+list: each process claims the first unit whose dependencies are done (an exclusive file per unit in a
+scratch folder) and compiles it into the shared cache, from which the other process then loads it; the
+calibration's kernels are left to the second process while it runs. Then this process calibrates a
+synthetic person and steps it through a Pipeline: the check that nothing is left to compile.
 """
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ import numpy as np
 
 from . import kernels
 from . import online_step as K
-from . import online_state
+from . import online_state, stage_call
 from .frames import TRACKED, Body, Frame
 from .ik import ik_frame
 from .jumps import jump_step
@@ -146,23 +146,21 @@ _PARTS = (
     Unit("blend", "publishing", (), _stages(("blend", (_F8,)))),
 )
 # what only the calibration needs (the body kernel's constructor, Orientation.measured, kernels.placements):
-# after the step in the list and left to the second process, which compiles them while the first compiles
-# the step, the last and largest unit, as soon as what it links is there (a first process that took one
-# of these while it waited could start the step late)
+# last in the list and left to the second process while it runs
 _CALIBRATION = (
     Unit("body kernel", "body model", (), _body_kernel, second=True),
     Unit("orient_measured", "body model", ("ik parts", "orient_frame"), _orient_measured, second=True),
     Unit("placements", "body model", (), _placements, second=True),
 )
-UNITS = _PARTS + (
-    # the step, which loads every stage from the cache and links them, here, where the check runs (it is
-    # the largest: loading it back from the cache would cost more than a wait); then the check's person
-    # calibrated (a few hundredths of a second once its kernels are there)
-    Unit("step", "online step", tuple(u.name for u in _PARTS),
-         lambda layout: K.step.compile((online_state.kernel_type(), _P, _TRK, _F8)), main=True),
-) + _CALIBRATION + (
-    Unit("calibration", "online step", tuple(u.name for u in _CALIBRATION), lambda layout: _calibrated(layout),
+UNITS = (
+    # the step first, here, where the check runs: it calls its stages through pointers
+    # (dynamics.stage_call), so its compile needs none of them and compiles none again
+    Unit("step", "online step", (), lambda layout: K.step.compile((online_state.kernel_type(), _P, _TRK, _F8)),
          main=True),
+) + _PARTS + _CALIBRATION + (
+    # the check's person calibrated (a few hundredths of a second once every kernel is there)
+    Unit("calibration", "online step", tuple(u.name for u in _PARTS + _CALIBRATION),
+         lambda layout: _calibrated(layout), main=True),
 )
 
 
@@ -202,13 +200,19 @@ def _calibrated(layout: str):
 
 
 def _step_cached() -> bool:
-    """Whether numba's cache holds the online step, fresh, for the body kernel's type (from numba's own
-    cache index: dispatchers offer no public question for it; any doubt answers False). Then every other
-    unit is in the cache too, loaded with it, and nothing needs compiling."""
+    """Whether numba's cache holds the online step and every stage it calls (dynamics.stage_call), fresh,
+    for the body kernel's type (from numba's own cache index: dispatchers offer no public question for
+    it; any doubt answers False). Then every other unit is in the cache too (the stages link them), and
+    nothing needs compiling."""
     try:
-        cache = K.step._cache
-        key = cache._index_key((online_state.kernel_type(), _P, _TRK, _F8), K.step.targetctx.codegen())
-        return key in cache._cache_file._load_index()
+        kernel = online_state.kernel_type()
+        wanted = [(K.step, (kernel, _P, _TRK, _F8))] + [
+            (getattr(K, name), (kernel, *args)) for name, (args, _) in stage_call.STAGES.items()]
+        for dispatcher, sig in wanted:
+            cache = dispatcher._cache
+            if cache._index_key(sig, dispatcher.targetctx.codegen()) not in cache._cache_file._load_index():
+                return False
+        return True
     except Exception:       # noqa: BLE001 - another numba version: just compile
         return False
 

@@ -80,26 +80,29 @@ def test_progress_on_a_terminal_updates_one_line_and_says_when_it_compiled():
     assert quick.getvalue().endswith("\r\x1b[K") and "\n" not in quick.getvalue()
 
 
-def test_the_step_is_next_for_the_first_process_and_the_calibrations_kernels_for_the_second(tmp_path):
-    """With two processes the first waits for the step (the last and largest unit) instead of taking a
-    calibration-only kernel the second compiles meanwhile; once the second is gone, the first takes them."""
+def test_the_step_is_first_for_the_first_process_and_the_calibrations_kernels_for_the_second(tmp_path):
+    """The step calls its stages through pointers (dynamics.stage_call), so it waits for nothing and the
+    first process takes it at once while the second takes the longest part; the calibration's kernels are
+    the second's while it runs, and the check waits for every part; once the second is gone, the first
+    takes what it left."""
     from physkel.dynamics import warm
 
-    names = [u.name for u in warm.UNITS]
-    step = names.index("step")
-    assert all(u.second and names.index(u.name) > step for u in warm.UNITS if u.group == "body model")
-    assert set(warm.UNITS[step].after) == {u.name for u in warm.UNITS[:step]}
+    step = warm.UNITS[0]
+    assert step.name == "step" and step.after == () and step.main
+    calibration = next(u for u in warm.UNITS if u.name == "calibration")
+    assert set(calibration.after) == {u.name for u in warm.UNITS if not u.main}
     board = warm._Board(tmp_path)
-    for u in warm.UNITS[:step]:       # every part of the step done
-        board.claim(u.name)
-        board.finish(u.name)
-    pending = list(warm.UNITS[step:])
-    assert warm._next(board, pending, main=False, orphans=False).name == "body kernel"
+    pending = list(warm.UNITS)
+    assert warm._next(board, pending, main=False, orphans=False).name == "aba_hybrid"
     assert warm._next(board, pending, main=True, orphans=False).name == "step"
+    for u in warm.UNITS:        # every part of the step done
+        if not (u.main or u.second):
+            board.claim(u.name)
+            board.finish(u.name)
     board.finish("step")
-    pending = pending[1:]
+    pending = [u for u in warm.UNITS if u.second or u.name == "calibration"]
     assert warm._next(board, pending, main=True, orphans=False) is None     # the rest is the second's
-    assert warm._next(board, pending, main=False, orphans=False).name == "orient_measured"
+    assert warm._next(board, pending, main=False, orphans=False).name == "body kernel"
     assert warm._next(board, pending, main=True, orphans=True).name == "body kernel"    # claimed, not done
     assert warm._next(board, [u for u in pending if u.name == "placements"], main=True,
                       orphans=True).name == "placements"

@@ -1,0 +1,44 @@
+"""The online step reaches its stages through the native pointers in the kernel's stage_addr
+(dynamics.stage_call): its compiled code holds none of theirs (which is what makes its first compile
+short), the pointers are this process's own entries of the stages, and a call of the wrong types is
+refused when the caller is compiled, not run with a mismatched native signature."""
+import numba
+import numpy as np
+import pytest
+from numba.core.errors import TypingError
+
+from physkel.dynamics import online_step as K
+from physkel.dynamics import stage_call
+from physkel.dynamics.online_state import kernel_type
+from physkel.dynamics.warm import _F8, _P, _TRK, _calibrated
+
+
+def _defined(dispatcher, sig):
+    return {f.name for f in dispatcher.overloads[sig].library.get_defined_functions()}
+
+
+def test_the_step_holds_no_code_of_its_stages_and_calls_this_process_entries():
+    pipe, frames = _calibrated("kinect_v2")
+    state = next(iter(pipe.bodies.values()))
+    sig = (kernel_type(), _P, _TRK, _F8)
+    in_step = _defined(K.step, sig)
+    addresses = stage_call.addresses()
+    assert np.array_equal(state.arrays["stage_addr"], addresses)
+    assert len(set(addresses)) == len(stage_call.STAGES) and (addresses != 0).all()
+    for name, (args, _) in stage_call.STAGES.items():
+        stage_sig = (kernel_type(), *args)
+        entry = getattr(K, name).overloads[stage_sig].fndesc.llvm_func_name
+        assert entry in _defined(getattr(K, name), stage_sig)
+        assert entry not in in_step, name
+    assert len(in_step) < 10        # the step itself and its wrappers
+    published = [pipe.step(f).bodies[0].joints for f in frames]
+    assert np.isfinite(published).all() and np.abs(np.diff(published, axis=0)).sum() > 0
+
+
+def test_a_stage_called_with_other_types_is_refused_when_compiling():
+    @numba.njit
+    def wrong(s):
+        return stage_call.call(K.measure, s, (1,))      # measure takes a float time
+
+    with pytest.raises(TypingError, match="measure takes"):
+        wrong.compile((kernel_type(),))
