@@ -14,11 +14,16 @@ from physkel.dynamics.warm import _F8, _P, _TRK, _calibrated
 
 
 def _defined(dispatcher, sig):
-    return {f.name for f in dispatcher.overloads[sig].library.get_defined_functions()}
+    """The functions defined in a compiled kernel's code: the module numba keeps to link it into callers
+    (the same whether compiled here or loaded from the cache, where the library's own module is empty)."""
+    module = dispatcher.overloads[sig].library._get_module_for_linking()
+    return {f.name for f in module.functions if not f.is_declaration}
 
 
 def test_the_step_holds_no_code_of_its_stages_and_calls_this_process_entries():
     pipe, frames = _calibrated("kinect_v2")
+    published = [pipe.step(f).bodies[0].joints for f in frames]
+    assert np.isfinite(published).all() and np.abs(np.diff(published, axis=0)).sum() > 0
     state = next(iter(pipe.bodies.values()))
     sig = (kernel_type(), _P, _TRK, _F8)
     in_step = _defined(K.step, sig)
@@ -31,8 +36,6 @@ def test_the_step_holds_no_code_of_its_stages_and_calls_this_process_entries():
         assert entry in _defined(getattr(K, name), stage_sig)
         assert entry not in in_step, name
     assert len(in_step) < 10        # the step itself and its wrappers
-    published = [pipe.step(f).bodies[0].joints for f in frames]
-    assert np.isfinite(published).all() and np.abs(np.diff(published, axis=0)).sum() > 0
 
 
 def test_a_stage_called_with_other_types_is_refused_when_compiling():
