@@ -235,7 +235,7 @@ def measure(s, t):
                 for j in range(3):
                     P[k, j] = P[p, j] + (P[k, j] - P[p, j]) * want / d
                     s.jump_hist[1, k, j] = P[k, j]      # the accepted position the next frame is judged from
-    occlusion(s, t)
+    call(occlusion, s, (t,))     # through its pointer: measure's compile does not compile it again
     q_out = s.q_out
     q_prev = hist_q[n_hist - 1] if n_hist > 0 else q_out
     ik_frame(s.bone_joint, s.bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.arc, s.pelvis, s.joint_offset, P, ok,

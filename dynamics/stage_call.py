@@ -4,7 +4,8 @@ compiling the step does not compile its stages again.
 numba links the code of every compiled function a kernel calls into the caller's module and optimises and
 generates machine code for the whole module again: the step (which calls every stage, and through them the
 IK, jump_step, the occlusion stage, hybrid ABA, RNEA ...) took 2.1 s of LLVM over code compiled already, on
-the first start's critical path, and could only begin once every stage was done. Called through a pointer,
+the first start's critical path, and could only begin once every stage was done (measure, 0.7 s, most of
+it the occlusion stage, jump_step and the IK again). Called through a pointer,
 the step's own module holds just its own code (0.1 s), and it can be compiled before, or beside, its
 stages, since the table below gives their types without compiling them.
 
@@ -25,12 +26,14 @@ from numba.extending import intrinsic
 
 _P, _TRK, _F8, _B1, _I8 = numba.float64[:, ::1], numba.uint8[::1], numba.float64, numba.boolean, numba.int64
 
-# the stages of online_step called through a pointer: name -> (argument types after the kernel, return type).
+# the stages of online_step called through a pointer (by the step; the occlusion stage by measure):
+# name -> (argument types after the kernel, return type).
 # A stage whose compiled return type differs is refused when its address is taken (`addresses`)
 STAGES = {
     "sanitise": ((_P, _TRK), types.none),
     "restart": ((_F8,), _I8),
     "measure": ((_F8,), _B1),
+    "occlusion": ((_F8,), types.none),      # called by measure
     "measured_torques": ((_B1,), types.none),
     "detect": ((_B1,), _B1),
     "attribute": ((_F8,), types.none),

@@ -121,7 +121,8 @@ _PARTS = (
     Unit("aba_hybrid", "forward dynamics", (), _kernel(
         kernels.aba_hybrid, *_MODEL, "q_sim", "v_sim", "a_m", "tau2", "simb", "g", "E", "r", "vb", "c", "IA", "pA",
         "U", "dd", "u", "ab", "T", "h6", "qdd")),
-    # measure's heavy callees, the longest units after hybrid ABA: measure waits for both
+    # the longest units after hybrid ABA: measure waits for jump_step (the occlusion stage it calls
+    # through a pointer, dynamics.stage_call)
     Unit("jumps", "inverse kinematics", (), _kernel(
         jump_step, "P", "ok", _F8, "jump_nbr", "jump_w", "jump_len", "jump_hist", "jump_t", "jump_have", "jump_scale",
         "jump_run", "jump_e_last", "jump_rho", "jump_e", "jump_ray", "jump_thr", "jump_r2", "jump_lr2", "jump_gain",
@@ -137,7 +138,7 @@ _PARTS = (
         kernels.rnea, *_MODEL, "q_m", "v_m", "a_m", "g", "E", "r", "vb", "ab", "fb", "h6", "tau")),
     Unit("publish", "publishing", ("orient_frame",), _stages(("publish", (_TRK,)))),
     Unit("learn", "detector", (), _stages(("learn", (_F8, _B1)), ("advance_modes", (_F8,)))),
-    Unit("measure", "inverse kinematics", ("ik_frame", "jumps", "occlusion"),
+    Unit("measure", "inverse kinematics", ("ik_frame", "jumps"),
          _stages(("sanitise", (_P, _TRK)), ("restart", (_F8,)), ("measure", (_F8,)))),
     Unit("simulate", "forward dynamics", ("aba_hybrid", "rnea"), _stages(("simulate", (_F8, _B1)))),
     Unit("measured_torques", "inverse dynamics", ("rnea",), _stages(("measured_torques", (_B1,)))),

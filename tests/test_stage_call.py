@@ -36,6 +36,9 @@ def test_the_step_holds_no_code_of_its_stages_and_calls_this_process_entries():
         assert entry in _defined(getattr(K, name), stage_sig)
         assert entry not in in_step, name
     assert len(in_step) < 10        # the step itself and its wrappers
+    measure_sig = (kernel_type(), _F8)
+    occlusion = K.occlusion.overloads[measure_sig].fndesc.llvm_func_name
+    assert occlusion not in _defined(K.measure, measure_sig)      # measure calls it through its pointer too
 
 
 def test_a_stage_called_with_other_types_is_refused_when_compiling():
