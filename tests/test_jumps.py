@@ -20,16 +20,20 @@ MODELLED = np.flatnonzero(KINECT_V2.modelled)
 SLACK, CALM = 2, 3          # frames: as benchmarks/scoring.py counts event recall and calm frames
 
 
-def _spiked_walk(seed=0, joints=None):
+def _walk(distance):
+    """CMU 01_01 and its joints (F, J, 3) with the pelvis's mean `distance` m in front of the sensor."""
     if not CLIP_01_01.exists():
         pytest.skip(f"{CLIP_01_01} not present")
     rec = read_recording(CLIP_01_01)
     truth = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
-    truth += np.array([0.0, 0.0, 2.5]) - np.nanmean(truth[:, KINECT_V2.root], axis=0)   # 2.5 m from the sensor
-    rng = np.random.default_rng(seed)
-    P = truth + rng.normal(0.0, 0.003, truth.shape)
+    truth += np.array([0.0, 0.0, distance]) - np.nanmean(truth[:, KINECT_V2.root], axis=0)
+    return rec, truth
+
+
+def _spiked(rec, P, joints, rng, name):
+    """P (F, J, 3) with 5-15 cm spikes of 1-3 frames on `joints` in turn, one every 12 frames, as a
+    recording named `name` with rec's times and states; and the events (joint, first, end, size)."""
     events = []
-    joints = SPIKED if joints is None else joints
     for n, start in enumerate(range(20, len(P) - 10, 12) if joints else ()):
         k = joints[n % len(joints)]
         length = int(rng.integers(1, 4))
@@ -38,7 +42,14 @@ def _spiked_walk(seed=0, joints=None):
         P[start:start + length, k] += size * d / np.linalg.norm(d)
         events.append((k, start, start + length, size))
     frames = [Frame(f.t, (Body(f.bodies[0].id, P[i], f.bodies[0].state),)) for i, f in enumerate(rec.frames)]
-    return Recording(rec.layout, "01_01 spiked", frames, sensor=rec.sensor), events
+    return Recording(rec.layout, name, frames, sensor=rec.sensor), events
+
+
+def _spiked_walk(seed=0, joints=None):
+    rec, truth = _walk(2.5)
+    rng = np.random.default_rng(seed)
+    P = truth + rng.normal(0.0, 0.003, truth.shape)
+    return _spiked(rec, P, SPIKED if joints is None else joints, rng, "01_01 spiked")
 
 
 @pytest.mark.parametrize("mode", ["online", "offline"])
@@ -136,11 +147,7 @@ def _far_walk(seed, joints, distance=3.5, jitter=0.006):
     (coefficient 0.5 per frame) of `jitter` m per axis at 2.5 m, growing across the ray as z / 2.5 m and
     along it as (z / 2.5 m)^2 (Khoshelham and Elberink 2012), and 5-15 cm spikes of 1-3 frames on
     `joints`, one every 12 frames."""
-    if not CLIP_01_01.exists():
-        pytest.skip(f"{CLIP_01_01} not present")
-    rec = read_recording(CLIP_01_01)
-    truth = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
-    truth += np.array([0.0, 0.0, distance]) - np.nanmean(truth[:, KINECT_V2.root], axis=0)
+    rec, truth = _walk(distance)
     rng = np.random.default_rng(seed)
     noise = np.empty_like(truth)
     noise[0] = rng.normal(size=truth.shape[1:])
@@ -148,16 +155,7 @@ def _far_walk(seed, joints, distance=3.5, jitter=0.006):
         noise[i] = 0.5 * noise[i - 1] + np.sqrt(0.75) * rng.normal(size=truth.shape[1:])
     z = truth[:, :, 2:3] / 2.5
     P = truth + jitter * noise * np.concatenate([z, z, z * z], axis=2)
-    events = []
-    for n, start in enumerate(range(20, len(P) - 10, 12) if joints else ()):
-        k = joints[n % len(joints)]
-        length = int(rng.integers(1, 4))
-        d = rng.normal(size=3)
-        size = rng.uniform(0.05, 0.15)
-        P[start:start + length, k] += size * d / np.linalg.norm(d)
-        events.append((k, start, start + length, size))
-    frames = [Frame(f.t, (Body(f.bodies[0].id, P[i], f.bodies[0].state),)) for i, f in enumerate(rec.frames)]
-    return Recording(rec.layout, "01_01 far", frames, sensor=rec.sensor), events
+    return _spiked(rec, P, joints, rng, "01_01 far")
 
 
 @pytest.mark.parametrize("mode", ["online", "offline"])
