@@ -265,6 +265,14 @@ def _landmark(lay: Layout, rest: np.ndarray, spec) -> np.ndarray:
     raise ValueError(f"bad landmark {spec!r}")
 
 
+def offset_lengths(joint_offset: np.ndarray) -> np.ndarray:
+    """(J,) |joint_offset| of each joint, the calibrated length of the bone ending there, with the
+    operations (and so the bits) of the compiled sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2) the kernels used
+    to compute every frame: built once, given to them."""
+    o = np.asarray(joint_offset, dtype=np.float64)
+    return np.sqrt(o[:, 0] ** 2 + o[:, 1] ** 2 + o[:, 2] ** 2)
+
+
 def measured_bone_lengths(layout: str | Layout, positions: np.ndarray, valid: np.ndarray | None = None,
                           min_frames: int = 5, max_frames: int = 9000) -> np.ndarray:
     """Robust bone lengths (J,) from joint positions (T, J, 3): the median over frames where both ends

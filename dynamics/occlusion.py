@@ -64,6 +64,7 @@ medians over the recording's trusted frames.
 import numpy as np
 from numba import njit
 
+from .model import offset_lengths
 from .numba_cache import configure
 
 configure()
@@ -120,16 +121,16 @@ def _ema(old, new, w):
 
 
 @njit(cache=True)
-def _share(k, lparent, joint_offset, P):
+def _share(k, lparent, bone_length, P):
     """The share by which the bone ending at joint k measures short of its calibrated length."""
     p = lparent[k]
-    length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+    length = bone_length[k]
     measured = np.sqrt((P[k, 0] - P[p, 0]) ** 2 + (P[k, 1] - P[p, 1]) ** 2 + (P[k, 2] - P[p, 2]) ** 2)
     return 1.0 - measured / length if length > 0 else 0.0
 
 
 @njit(cache=True)
-def _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_var, sh_w):
+def _shrink(i, carrier, limb_joint, lparent, bone_length, P, ok, sh_mean, sh_var, sh_w):
     """(shrink, bar, sigma) of limb i: by how much its distal bones (those whose parent is in the limb)
     measure shorter than their recent lengths, as one share (0 without data), every bone's evidence
     combined: each bone's share short of its calibrated length (_share) against its running mean,
@@ -150,9 +151,9 @@ def _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_va
         if lparent[k] == c or w <= 0:
             continue
         mu = sh_mean[i, m] / w
-        length = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2)
+        length = bone_length[k]
         var = max(sh_var[i, m] / w - mu * mu, (LENGTH_FLOOR / length) ** 2)
-        acc += (_share(k, lparent, joint_offset, P) - mu) / var
+        acc += (_share(k, lparent, bone_length, P) - mu) / var
         weight += 1.0 / var
     if weight <= 0:
         return 0.0, SHRINK_MIN, 1.0
@@ -161,7 +162,7 @@ def _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_va
 
 
 @njit(cache=True)
-def _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, scale, sigma, first, n, occl, apply):
+def _push_out(i, carrier, limb_joint, lparent, bone_length, P, ok, scale, sigma, first, n, occl, apply):
     """Limb i's input pushed back out from its torso joint (the middle of the spine for an arm: its
     carrier's grandparent; the pelvis for a leg: its carrier's parent) by 1 / scale, if that explains its
     first bone; whether it was. A limb the sensor pulls into the torso is pulled along the lines to the
@@ -209,7 +210,7 @@ def _partner_term(dy, cov, var_o, var_s):
 
 
 @njit(cache=True)
-def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, published, t, dt, horizon, revert,
+def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, published, t, dt, horizon, revert,
               carry_time, mean_time, prev, prev2, nprev, cprev, frozen_n, shrunk_n, noise, speed, sh_mean, sh_var,
               sh_w, on, kind, t0, latched, quiet, was, mean, vel, last, tlast, seen, cov, var_o, var_s, mean_o, occl,
               occl_quiet):
@@ -231,7 +232,7 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
         for m in range(limb_joint.shape[1]):
             if limb_joint[i, m] >= 0:
                 n += 1
-        shrink, bar, sigma = _shrink(i, carrier, limb_joint, lparent, joint_offset, P, ok, sh_mean, sh_var, sh_w)
+        shrink, bar, sigma = _shrink(i, carrier, limb_joint, lparent, bone_length, P, ok, sh_mean, sh_var, sh_w)
         # what was published last frame, if it was not this limb's own prediction, is its trusted state;
         # not while the limb is a candidate for a freeze or starts to shrink (that frame may be its first)
         h = (t - dt) - tlast[i]
@@ -310,12 +311,11 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
         first = 0.0                 # the first bone's recent length, where it is needed
         if (shrunk or on[i]) and sh_w[i] > 0:
             k = limb_joint[i, 0]
-            first = np.sqrt(joint_offset[k, 0] ** 2 + joint_offset[k, 1] ** 2 + joint_offset[k, 2] ** 2) * \
-                (1.0 - sh_mean[i, 0] / sh_w[i])
+            first = bone_length[k] * (1.0 - sh_mean[i, 0] / sh_w[i])
         # (n and the flag as plain int64 and bool: numba compiles a helper once per literal value it is
         # called with, and once more for n's literal 0 seen before its loop is typed)
         if shrunk and (shrink <= SHRINK_ALONE or not known) and \
-                not _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, 1.0 - shrink, sigma, first,
+                not _push_out(i, carrier, limb_joint, lparent, bone_length, P, ok, 1.0 - shrink, sigma, first,
                               np.int64(n), occl, np.bool_(False)):
             shrunk = False
         shrunk_n[i] = shrunk_n[i] + 1 if shrunk else 0
@@ -345,7 +345,7 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             for m in range(n):
                 k = limb_joint[i, m]
                 mu = sh_mean[i, m] / sh_w[i] if sh_w[i] > 0 else 0.0
-                x = _share(k, lparent, joint_offset, P)
+                x = _share(k, lparent, bone_length, P)
                 edge2 = SHRINK_MIN ** 2
                 if sh_w[i] >= SHRINK_KNOWN:
                     edge2 = SHRINK_LEARN ** 2 * max(sh_var[i, m] / sh_w[i] - mu * mu, 0.0)
@@ -375,7 +375,7 @@ def limb_step(carrier, limb_joint, lparent, joint_offset, P, ok, inferred, publi
             # into the body shortens them, it need not turn them); its first bone is the prediction,
             # blended with the measured direction while the shrink is small
             trust = 1.0 if kind[i] == 1 else min(1.0, max(0.0, (shrink - SHRINK_SOME) / (SHRINK_FULL - SHRINK_SOME)))
-            if kind[i] == 2 and _push_out(i, carrier, limb_joint, lparent, joint_offset, P, ok, 1.0 - shrink, sigma,
+            if kind[i] == 2 and _push_out(i, carrier, limb_joint, lparent, bone_length, P, ok, 1.0 - shrink, sigma,
                                           first, np.int64(n), occl, np.bool_(True)):
                 n = 0                       # pushed back out: nothing left to predict
             for m in range(n):
@@ -442,10 +442,11 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
     Pn = np.where(ok[..., None], P, 0.0)
     parents = np.array(layout.parents, np.int64)
     ok, inferred = np.ascontiguousarray(ok, np.bool_), np.ascontiguousarray(inferred, np.bool_)
+    lengths = offset_lengths(joint_offset)
     for n in range(T):
         dt = t[n] - t[n - 1] if n > 0 else 0.0
         frame = Pn[n].copy()
-        limb_step(carrier, limb_joint, parents, joint_offset, frame, ok[n], inferred[n],
+        limb_step(carrier, limb_joint, parents, lengths, frame, ok[n], inferred[n],
                   Pn[n - 1] if n > 0 else Pn[0], t[n], dt, horizon, revert, carry, mean_time, prev, prev2, nprev,
                   cprev, frozen_n, shrunk_n, noise, speed, sh_mean, sh_var, sh_w, on, kind, t0, latched, quiet, was,
                   mean, vel, last, tlast, seen, cov, var_o, var_s, mean_o, occl, occl_quiet)
@@ -523,7 +524,7 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
         first = np.linalg.norm(joint_offset[chain[0]]) * (1.0 - mu[0])
         for n in np.flatnonzero(hidden[:, i] == 2):
             frame = Pn[n].copy()
-            if _push_out(i, carrier, limb_joint, parents, joint_offset, frame, ok[n], 1.0 - dev[n], sigma, first,
+            if _push_out(i, carrier, limb_joint, parents, lengths, frame, ok[n], 1.0 - dev[n], sigma, first,
                          len(js), occl, True):
                 P[n, js] = frame[js]
     return filled

@@ -21,7 +21,7 @@ from .occlusion import limb_plan
 from .ik import plan
 from .jumps import CalibrationJumps, initial_state, jump_plan
 from .layouts import Layout, get_layout
-from .model import Data, body_model, measured_bone_lengths
+from .model import Data, body_model, measured_bone_lengths, offset_lengths
 from .online_state import BodyKernel, allocate
 from .orientation import Orientation
 from .calibration import DEFAULT_MASS, estimated_height
@@ -94,12 +94,6 @@ def _entry_point(kernel: BodyKernel):
     return K.step.overloads[sig].entry_point
 
 
-def _bone_lengths(offset: np.ndarray) -> np.ndarray:
-    """(J,) |offset| of each joint in its body, with the operations (and so the bits) of the compiled
-    np.sqrt(o[0] ** 2 + o[1] ** 2 + o[2] ** 2) that the step computed every frame before."""
-    return np.sqrt(offset[:, 0] ** 2 + offset[:, 1] ** 2 + offset[:, 2] ** 2)
-
-
 def usable(P: np.ndarray, S: np.ndarray) -> np.ndarray:
     """Joints with data: finite, within SANE_RANGE of the sensor, and not NOT_TRACKED (as the kernel)."""
     with np.errstate(invalid="ignore"):
@@ -167,7 +161,7 @@ class BodyState:
         self.kernel, self.arrays = allocate(
             sizes, parent=model.parent, axis=model.axis, E_tree=model.E_tree, r_tree=model.r_tree, I=model.I,
             joint_body=model.joint_body, joint_offset=model.joint_offset,
-            bone_length=_bone_lengths(model.joint_offset), bone_joint=p.bone_joint, bone_parent=p.bone_parent,
+            bone_length=offset_lengths(model.joint_offset), bone_joint=p.bone_joint, bone_parent=p.bone_parent,
             parent_frame=p.parent_frame, a1=p.a1, a2=p.a2, d0=p.d0, arc=p.arc, pelvis=p.pelvis,
             lparent=np.array(lay.parents, dtype=np.int64), subtree=subtree_mask(lay), depth=depth(lay),
             modelled=modelled, swap_pairs=swap_pairs, hips=hip_pair(lay), limb_carrier=limb_carrier,

@@ -259,7 +259,7 @@ def occlusion(s, t):
     in s.occl (published as repaired), those of a limb just released in s.occl_quiet."""
     tprev, cfg = s.occ_tprev, s.cfg
     dt = t - tprev[0] if s.counters[1] > 0 else 0.0
-    limb_step(s.limb_carrier, s.limb_joint, s.lparent, s.joint_offset, s.P, s.ok, s.inferred, s.joints_out, t, dt,
+    limb_step(s.limb_carrier, s.limb_joint, s.lparent, s.bone_length, s.P, s.ok, s.inferred, s.joints_out, t, dt,
               cfg[C_OCC_HORIZON], cfg[C_OCC_REVERT], cfg[C_OCC_CARRY], cfg[C_OCC_MEAN], s.occ_prev, s.occ_prev2,
               s.occ_nprev, s.occ_cprev, s.occ_frozen_n, s.occ_shrunk_n, s.occ_noise, s.occ_speed, s.occ_sh_mean,
               s.occ_sh_var, s.occ_sh_w, s.occ_on, s.occ_kind, s.occ_t0, s.occ_latched, s.occ_quiet_n, s.occ_was,
