@@ -11,8 +11,8 @@ message that is not a valid protocol-v1 frame, or whose `sensor` is not its key'
 (one log line per sensor every few seconds at most), and nothing in it changes what is kept of others.
 A sensor's header takes its layout and configuration from the daemon itself (its physkel/<sensor>/info
 queryable, every reply read since a junk reply may come first); frames that arrive before the answer wait
-in memory (up to MAX_PENDING), then are written in order. If no daemon answers, the header has the layout
-most of the waiting frames have and an empty config (logged). A valid frame in another layout than its
+in memory (up to MAX_PENDING), then are written in order. If no daemon answers within INFO_PATIENCE, the
+header has the layout most of the waiting frames have and an empty config (logged). A valid frame in another layout than its
 sensor's goes to PATH with `.<layout>` added instead of being dropped. Sensor names are
 percent-encoded where a file name could not hold them.
 """
@@ -38,7 +38,9 @@ from physkel.service.recording import RecordingWriter
 
 log = logging.getLogger("physkel.record")
 INFO_TIMEOUT = 2.0      # s to wait for the replies to one info query
-INFO_TRIES = 3          # queries before writing a sensor's frames without its daemon's info
+INFO_PATIENCE = 30.0    # s of asking before writing a sensor's frames without its daemon's info: a daemon
+                        # still starting (loading or compiling its kernels) answers late, and a header
+                        # guessed from the first frames could take a forged frame's layout
 MAX_PENDING = 3000      # frames of one sensor kept in memory while its info is awaited (100 s at 30 Hz)
 MAX_SENSORS = 64        # files one recorder opens at most (sensor names come from the network)
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
@@ -92,10 +94,10 @@ class Recorder:
         self.inbox.put(("frame", str(sample.key_expr), bytes(sample.payload)))
 
     def _ask_info(self, name: str) -> None:
-        """Every reply to physkel/<name>/info (none consolidated away: one may be junk), asked up to
-        INFO_TRIES times; the first valid one goes to the inbox, or None."""
-        info = None
-        for _ in range(INFO_TRIES):
+        """Every reply to physkel/<name>/info (none consolidated away: one may be junk), asked again for
+        up to INFO_PATIENCE seconds; the first valid one goes to the inbox, or None."""
+        info, give_up = None, time.monotonic() + INFO_PATIENCE
+        while time.monotonic() < give_up:
             try:
                 for reply in self.session.get(transport.keys(name)["info"], timeout=INFO_TIMEOUT,
                                               target=zenoh.QueryTarget.ALL,
