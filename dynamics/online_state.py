@@ -20,7 +20,7 @@ from numba.extending import intrinsic
 from numba.np.arrayobj import populate_array
 
 from .numba_cache import configure
-from .stage_call import STAGES, addresses
+from .stage_call import SLOT, addresses
 
 configure()
 
@@ -79,8 +79,8 @@ FIELDS = (
     Field("cfg", ("cfg",), F8, GIVEN, "settings vector, indices C_* of online_step"),
     Field("g", (3,), F8, GIVEN, "gravity in the sensor frame"),
     Field("floor", ("2J",), F8, GIVEN, "lowest thresholds: torque [:J], acceleration [J:]"),
-    # how the step reaches its stages (dynamics.stage_call), filled by allocate
-    Field("stage_addr", (len(STAGES),), I8, GIVEN, "native entry of each stage, by stage_call.SLOT"),
+    # how the step reaches its stages, and they their kernels (dynamics.stage_call), filled by allocate
+    Field("stage_addr", (len(SLOT),), I8, GIVEN, "native entry of each stage and kernel, by stage_call.SLOT"),
     # the measurement: the last three IK solutions and their causal derivatives
     Field("hist_t", (3,), F8, STATE, "times of the frames in the history"),
     Field("hist_q", (3, "nq"), F8, STATE, "their IK solutions"),

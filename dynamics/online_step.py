@@ -206,9 +206,9 @@ def measure(s, t):
     for k in range(swp.shape[0]):
         jump_swp[k] = swp[k]
     cfg = s.cfg
-    jump_step(P, ok, t, s.jump_nbr, s.jump_w, s.jump_len, s.jump_hist, s.jump_t, s.jump_have, s.jump_scale,
-              s.jump_run, s.jump_e_last, s.jump_rho, s.jump_e, s.jump_ray, s.jump_thr, s.jump_r2, s.jump_lr2, s.jump_gain,
-              s.jump_judged, s.jumped, cfg[C_JUMP_ALPHA], cfg[C_JUMP_FLOOR], cfg[C_JUMP_FRAMES])
+    call(jump_step, s, (P, ok, t, s.jump_nbr, s.jump_w, s.jump_len, s.jump_hist, s.jump_t, s.jump_have, s.jump_scale,
+                        s.jump_run, s.jump_e_last, s.jump_rho, s.jump_e, s.jump_ray, s.jump_thr, s.jump_r2, s.jump_lr2,
+                        s.jump_gain, s.jump_judged, s.jumped, cfg[C_JUMP_ALPHA], cfg[C_JUMP_FLOOR], cfg[C_JUMP_FRAMES]))
     # a limb the occlusion stage found hidden on the last frame is its to judge and predict: a joint of it
     # put back by the jump test would hide the limb's fold from that stage's evidence (and its input is
     # replaced by the prediction anyway), so its measurement is kept and accepted as it is
@@ -235,11 +235,11 @@ def measure(s, t):
                 for j in range(3):
                     P[k, j] = P[p, j] + (P[k, j] - P[p, j]) * want / d
                     s.jump_hist[1, k, j] = P[k, j]      # the accepted position the next frame is judged from
-    call(occlusion, s, (t,))     # through its pointer: measure's compile does not compile it again
+    call(occlusion, s, (t,))     # through pointers (as jump_step, ik_frame): measure's compile compiles none again
     q_out = s.q_out
     q_prev = hist_q[n_hist - 1] if n_hist > 0 else q_out
-    ik_frame(s.bone_joint, s.bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.arc, s.pelvis, s.joint_offset, P, ok,
-             P, s.no_use, q_out[:7], q_prev, q_m, s.held, s.Rb, s.jp, s.W3)
+    call(ik_frame, s, (s.bone_joint, s.bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.arc, s.pelvis, s.joint_offset,
+                       P, ok, P, s.no_use, q_out[:7], q_prev, q_m, s.held, s.Rb, s.jp, s.W3))
     if n_hist == 3:
         for i in range(2):
             hist_t[i] = hist_t[i + 1]
@@ -259,12 +259,12 @@ def occlusion(s, t):
     in s.occl (published as repaired), those of a limb just released in s.occl_quiet."""
     tprev, cfg = s.occ_tprev, s.cfg
     dt = t - tprev[0] if s.counters[1] > 0 else 0.0
-    limb_step(s.limb_carrier, s.limb_joint, s.lparent, s.bone_length, s.P, s.ok, s.inferred, s.joints_out, t, dt,
-              cfg[C_OCC_HORIZON], cfg[C_OCC_REVERT], cfg[C_OCC_CARRY], cfg[C_OCC_MEAN], s.occ_prev, s.occ_prev2,
-              s.occ_nprev, s.occ_cprev, s.occ_frozen_n, s.occ_shrunk_n, s.occ_noise, s.occ_speed, s.occ_sh_mean,
-              s.occ_sh_var, s.occ_sh_w, s.occ_on, s.occ_kind, s.occ_t0, s.occ_latched, s.occ_quiet_n, s.occ_was,
-              s.occ_mean, s.occ_vel, s.occ_last, s.occ_tlast, s.occ_seen, s.occ_cov, s.occ_var_o, s.occ_var_s,
-              s.occ_mean_o, s.occl, s.occl_quiet)
+    call(limb_step, s, (s.limb_carrier, s.limb_joint, s.lparent, s.bone_length, s.P, s.ok, s.inferred, s.joints_out,
+                        t, dt, cfg[C_OCC_HORIZON], cfg[C_OCC_REVERT], cfg[C_OCC_CARRY], cfg[C_OCC_MEAN], s.occ_prev,
+                        s.occ_prev2, s.occ_nprev, s.occ_cprev, s.occ_frozen_n, s.occ_shrunk_n, s.occ_noise, s.occ_speed,
+                        s.occ_sh_mean, s.occ_sh_var, s.occ_sh_w, s.occ_on, s.occ_kind, s.occ_t0, s.occ_latched,
+                        s.occ_quiet_n, s.occ_was, s.occ_mean, s.occ_vel, s.occ_last, s.occ_tlast, s.occ_seen, s.occ_cov,
+                        s.occ_var_o, s.occ_var_s, s.occ_mean_o, s.occl, s.occl_quiet))
     tprev[0] = t
 
 
@@ -293,7 +293,8 @@ def measured_torques(s, judged):
             v_m[k] = 0.0
             a_m[k] = 0.0
     q_m = s.q_m
-    rnea(s.parent, s.axis, s.E_tree, s.r_tree, s.I, q_m, v_m, a_m, s.g, s.E, s.r, s.vb, s.ab, s.fb, s.h6, s.tau)
+    call(rnea, s, (s.parent, s.axis, s.E_tree, s.r_tree, s.I, q_m, v_m, a_m, s.g, s.E, s.r, s.vb, s.ab, s.fb, s.h6,
+                   s.tau))
     _copy(q_m, s.q_E)
 
 
@@ -487,8 +488,8 @@ def point_repair(s):
     bone_joint, bone_parent, joint_offset, P, jp, stretch = s.bone_joint, s.bone_parent, s.joint_offset, s.P, s.jp, \
         s.cfg[C_STRETCH]
     for _ in range(J):
-        ik_frame(bone_joint, bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.arc, s.pelvis, joint_offset, P, ok, P,
-                 s.no_use, s.q_out[:7], q_prev, s.q_m, held, s.Rb, s.jp, s.W3)
+        call(ik_frame, s, (bone_joint, bone_parent, s.parent_frame, s.a1, s.a2, s.d0, s.arc, s.pelvis, joint_offset, P,
+                           ok, P, s.no_use, s.q_out[:7], q_prev, s.q_m, held, s.Rb, s.jp, s.W3))
         again = False
         for n in range(bone_joint.shape[0]):
             k, p = bone_joint[n], bone_parent[n]
@@ -654,15 +655,16 @@ def simulate(s, t, judged):
         if mode[bone_joint[n]] != FOLLOW:
             m1, m2 = _bone_v(n)
             qdd[m1] = qdd[m2] = 0.0
-    rnea(s.parent, s.axis, s.E_tree, s.r_tree, s.I, q_sim, v_sim, qdd, s.g, s.E, s.r, s.vb, s.ab, s.fb, s.h6, tau2)
+    call(rnea, s, (s.parent, s.axis, s.E_tree, s.r_tree, s.I, q_sim, v_sim, qdd, s.g, s.E, s.r, s.vb, s.ab, s.fb, s.h6,
+                   tau2))
     for n in range(nbones):
         k = bone_joint[n]
         if mode[k] != FOLLOW:
             w = np.exp(-(t - sim_t0[k]) / cfg[C_TORQUE_DECAY])
             for m in _bone_v(n):
                 tau2[m] = tau2[m] + w * (tau_start[m] - tau2[m])
-    aba_hybrid(s.parent, s.axis, s.E_tree, s.r_tree, s.I, q_sim, v_sim, a_m, tau2, simb, s.g, s.E, s.r, s.vb, s.c,
-               s.IA, s.pA, s.U, s.dd, s.u, s.ab, s.T, s.h6, qdd)
+    call(aba_hybrid, s, (s.parent, s.axis, s.E_tree, s.r_tree, s.I, q_sim, v_sim, a_m, tau2, simb, s.g, s.E, s.r, s.vb,
+                         s.c, s.IA, s.pA, s.U, s.dd, s.u, s.ab, s.T, s.h6, qdd))
     _copy(q_sim, s.q_E)
     vmax, margin, damping, horizon = cfg[C_V_MAX], cfg[C_RANGE_MARGIN], cfg[C_DAMPING], cfg[C_HORIZON]
     qmin, qmax, qseen = s.qmin, s.qmax, s.qseen

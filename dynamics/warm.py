@@ -4,10 +4,10 @@ compiler mid-stream, and a first start that takes seconds must show what it is d
 
 The work is a list of units, each compiling a few kernels for their exact argument types, which follow
 from the body kernel's type (dynamics.online_state.kernel_type), so nothing waits for a body to exist.
-The heavy shared callees (hybrid ABA, RNEA, the IK frame) are units of their own that the stages calling
-them wait for, so that no kernel is compiled twice. The online step calls its stages through pointers
-(dynamics.stage_call) and so needs none of them compiled: it comes first, in this process; what only the
-calibration needs comes last. With jobs > 1 a second process, started at once, takes units from the same
+The online step calls its stages, and they the heavy kernels of other modules (hybrid ABA, RNEA, the IK
+frame, the jump and occlusion tests), through pointers (dynamics.stage_call), so none of them waits for
+another and none is compiled twice: the step comes first, in this process, the rest longest first; what
+only the calibration needs comes last. With jobs > 1 a second process, started at once, takes units from the same
 list: each process claims the first unit whose dependencies are done (an exclusive file per unit in a
 scratch folder) and compiles it into the shared cache, from which the other process then loads it; the
 calibration's kernels are left to the second process while it runs. Then this process calibrates a
@@ -31,8 +31,6 @@ from . import kernels
 from . import online_step as K
 from . import online_state, stage_call
 from .frames import TRACKED, Body, Frame
-from .ik import ik_frame
-from .jumps import jump_step
 from .layouts import get_layout
 from .model import Data, body_model
 from .orientation import orient_frame
@@ -71,15 +69,18 @@ def _stages(*stages):
     return run
 
 
+def _callee(name):
+    """A unit's compile: a kernel that stages call through a pointer (dynamics.stage_call.KERNELS), for the
+    types of its table."""
+    def run(layout):
+        stage_call.dispatcher(name).compile(stage_call.signature(name))
+    return run
+
+
 def _kernel(fn, *names):
     def run(layout):
         fn.compile(_fields(*names))
     return run
-
-
-_MODEL = ("parent", "axis", "E_tree", "r_tree", "I")
-_IK_ARGS = ("bone_joint", "bone_parent", "parent_frame", "a1", "a2", "d0", "arc", "pelvis", "joint_offset", "P", "ok",
-            "P", "no_use", "q_out", "q_m", "q_m", "held", "Rb", "jp", "W3")
 
 
 def _body_kernel(layout):
@@ -115,35 +116,28 @@ def _ik_parts(layout):
     _quat_from_rot.compile((_M2, _V, _V))
 
 
-# what the online step links, in order of priority (longest first, the ones others wait for early), as
-# two processes take them
+# the parts of the online step, longest first (two processes take them in this order): the stages and the
+# kernels they call through pointers (dynamics.stage_call) wait for nothing; what they link (the IK's
+# root frame, the orientations' frame) comes before them
 _PARTS = (
-    Unit("aba_hybrid", "forward dynamics", (), _kernel(
-        kernels.aba_hybrid, *_MODEL, "q_sim", "v_sim", "a_m", "tau2", "simb", "g", "E", "r", "vb", "c", "IA", "pA",
-        "U", "dd", "u", "ab", "T", "h6", "qdd")),
-    # the longest units after hybrid ABA: measure waits for jump_step (the occlusion stage it calls
-    # through a pointer, dynamics.stage_call)
-    Unit("jumps", "inverse kinematics", (), _kernel(
-        jump_step, "P", "ok", _F8, "jump_nbr", "jump_w", "jump_len", "jump_hist", "jump_t", "jump_have", "jump_scale",
-        "jump_run", "jump_e_last", "jump_rho", "jump_e", "jump_ray", "jump_thr", "jump_r2", "jump_lr2", "jump_gain",
-        "jump_judged", "jumped", _F8, _F8, _F8)),
-    Unit("occlusion", "inverse kinematics", (), _stages(("occlusion", (_F8,)))),
-    Unit("ik parts", "inverse kinematics", (), _ik_parts),
-    Unit("ik_frame", "inverse kinematics", ("ik parts",), _kernel(ik_frame, *_IK_ARGS)),
+    Unit("aba_hybrid", "forward dynamics", (), _callee("aba_hybrid")),
+    Unit("limb_step", "inverse kinematics", (), _callee("limb_step")),
+    Unit("jumps", "inverse kinematics", (), _callee("jump_step")),
     # the bone orientations' frame, for publish's arrays (Orientation.measured's are of the same types)
     Unit("orient_frame", "publishing", (), _kernel(
         orient_frame, "orient_order", "lparent", "orient_ref", "orient_R", "joints_out", "orient_O", "orient",
         "orient")),
-    Unit("rnea", "inverse dynamics", (), _kernel(
-        kernels.rnea, *_MODEL, "q_m", "v_m", "a_m", "g", "E", "r", "vb", "ab", "fb", "h6", "tau")),
     Unit("publish", "publishing", ("orient_frame",), _stages(("publish", (_TRK,)))),
-    Unit("learn", "detector", (), _stages(("learn", (_F8, _B1)), ("advance_modes", (_F8,)))),
-    Unit("measure", "inverse kinematics", ("ik_frame", "jumps"),
-         _stages(("sanitise", (_P, _TRK)), ("restart", (_F8,)), ("measure", (_F8,)))),
-    Unit("simulate", "forward dynamics", ("aba_hybrid", "rnea"), _stages(("simulate", (_F8, _B1)))),
-    Unit("measured_torques", "inverse dynamics", ("rnea",), _stages(("measured_torques", (_B1,)))),
+    Unit("measure", "inverse kinematics", (),
+         _stages(("sanitise", (_P, _TRK)), ("restart", (_F8,)), ("measure", (_F8,)), ("occlusion", (_F8,)))),
+    Unit("ik parts", "inverse kinematics", (), _ik_parts),
+    Unit("ik_frame", "inverse kinematics", ("ik parts",), _callee("ik_frame")),
+    Unit("measured_torques", "inverse dynamics", (), _stages(("measured_torques", (_B1,)))),
     Unit("detect", "detector", (), _stages(("detect", (_B1,)), ("attribute", (_F8,)))),
-    Unit("point_repair", "detector", ("ik_frame",), _stages(("point_repair", ()))),
+    Unit("learn", "detector", (), _stages(("learn", (_F8, _B1)), ("advance_modes", (_F8,)))),
+    Unit("simulate", "forward dynamics", (), _stages(("simulate", (_F8, _B1)))),
+    Unit("rnea", "inverse dynamics", (), _callee("rnea")),
+    Unit("point_repair", "detector", (), _stages(("point_repair", ()))),
     Unit("blend", "publishing", (), _stages(("blend", (_F8,)))),
 )
 # what only the calibration needs (the body kernel's constructor, Orientation.measured, kernels.placements):
@@ -201,14 +195,14 @@ def _calibrated(layout: str):
 
 
 def _step_cached() -> bool:
-    """Whether numba's cache holds the online step and every stage it calls (dynamics.stage_call), fresh,
-    for the body kernel's type (from numba's own cache index: dispatchers offer no public question for
-    it; any doubt answers False). Then every other unit is in the cache too (the stages link them), and
-    nothing needs compiling."""
+    """Whether numba's cache holds the online step and every stage and kernel it calls through pointers
+    (dynamics.stage_call), fresh, for the body kernel's type (from numba's own cache index: dispatchers
+    offer no public question for it; any doubt answers False). Then every other unit is in the cache too
+    (these link them), and nothing needs compiling."""
     try:
         kernel = online_state.kernel_type()
         wanted = [(K.step, (kernel, _P, _TRK, _F8))] + [
-            (getattr(K, name), (kernel, *args)) for name, (args, _) in stage_call.STAGES.items()]
+            (stage_call.dispatcher(name), stage_call.signature(name)) for name in stage_call.SLOT]
         for dispatcher, sig in wanted:
             cache = dispatcher._cache
             if cache._index_key(sig, dispatcher.targetctx.codegen()) not in cache._cache_file._load_index():

@@ -1,7 +1,7 @@
-"""The online step reaches its stages through the native pointers in the kernel's stage_addr
-(dynamics.stage_call): its compiled code holds none of theirs (which is what makes its first compile
-short), the pointers are this process's own entries of the stages, and a call of the wrong types is
-refused when the caller is compiled, not run with a mismatched native signature."""
+"""The online step reaches its stages, and they the kernels of KERNELS, through the native pointers in the
+kernel's stage_addr (dynamics.stage_call): no caller's compiled code holds its callees' (which is what
+makes its first compile short), the pointers are this process's own entries, and a call of the wrong
+types is refused when the caller is compiled, not run with a mismatched native signature."""
 import numba
 import numpy as np
 import pytest
@@ -20,7 +20,7 @@ def _defined(dispatcher, sig):
     return {f.name for f in module.functions if not f.is_declaration}
 
 
-def test_the_step_holds_no_code_of_its_stages_and_calls_this_process_entries():
+def test_the_step_holds_no_code_of_its_stages_nor_they_of_their_kernels_and_all_call_this_process_entries():
     pipe, frames = _calibrated("kinect_v2")
     published = [pipe.step(f).bodies[0].joints for f in frames]
     assert np.isfinite(published).all() and np.abs(np.diff(published, axis=0)).sum() > 0
@@ -29,16 +29,19 @@ def test_the_step_holds_no_code_of_its_stages_and_calls_this_process_entries():
     in_step = _defined(K.step, sig)
     addresses = stage_call.addresses()
     assert np.array_equal(state.arrays["stage_addr"], addresses)
-    assert len(set(addresses)) == len(stage_call.STAGES) and (addresses != 0).all()
-    for name, (args, _) in stage_call.STAGES.items():
-        stage_sig = (kernel_type(), *args)
-        entry = getattr(K, name).overloads[stage_sig].fndesc.llvm_func_name
-        assert entry in _defined(getattr(K, name), stage_sig)
-        assert entry not in in_step, name
+    assert len(set(addresses)) == len(stage_call.SLOT) == len(stage_call.STAGES) + len(stage_call.KERNELS)
+    assert (addresses != 0).all()
+    entries = {}
+    for name in stage_call.SLOT:
+        fn, fn_sig = stage_call.dispatcher(name), stage_call.signature(name)
+        entries[name] = fn.overloads[fn_sig].fndesc.llvm_func_name
+        assert entries[name] in _defined(fn, fn_sig)
+    for name in stage_call.STAGES:
+        assert entries[name] not in in_step, name
     assert len(in_step) < 10        # the step itself and its wrappers
-    measure_sig = (kernel_type(), _F8)
-    occlusion = K.occlusion.overloads[measure_sig].fndesc.llvm_func_name
-    assert occlusion not in _defined(K.measure, measure_sig)      # measure calls it through its pointer too
+    for name in stage_call.STAGES:      # no stage holds another's code, nor any kernel's of KERNELS
+        held = _defined(getattr(K, name), stage_call.signature(name))
+        assert not held & {e for other, e in entries.items() if other != name}, name
 
 
 def test_a_stage_called_with_other_types_is_refused_when_compiling():
@@ -47,4 +50,15 @@ def test_a_stage_called_with_other_types_is_refused_when_compiling():
         return stage_call.call(K.measure, s, (1,))      # measure takes a float time
 
     with pytest.raises(TypingError, match="measure takes"):
+        wrong.compile((kernel_type(),))
+
+
+def test_a_kernel_called_with_other_types_is_refused_when_compiling():
+    from physkel.dynamics.kernels import rnea
+
+    @numba.njit
+    def wrong(s):
+        return stage_call.call(rnea, s, (s.parent,))
+
+    with pytest.raises(TypingError, match="rnea takes"):
         wrong.compile((kernel_type(),))
