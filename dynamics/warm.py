@@ -6,12 +6,12 @@ The work is a list of units, each compiling a few kernels for their exact argume
 from the body kernel's type (dynamics.online_state.kernel_type), so nothing waits for a body to exist.
 The online step calls its stages, and they the heavy kernels of other modules (hybrid ABA, RNEA, the IK
 frame, the jump and occlusion tests), through pointers (dynamics.stage_call), so none of them waits for
-another and none is compiled twice: the step comes first, in this process, the rest longest first; what
-only the calibration needs comes last. With jobs > 1 a second process, started at once, takes units from the same
-list: each process claims the first unit whose dependencies are done (an exclusive file per unit in a
-scratch folder) and compiles it into the shared cache, from which the other process then loads it; the
-calibration's kernels are left to the second process while it runs. Then this process calibrates a
-synthetic person and steps it through a Pipeline: the check that nothing is left to compile.
+another and none is compiled twice: the step comes first, in this process, the rest longest first, what
+only the calibration needs among them. With jobs > 1 a second process, started at once, takes units from
+the same list: each process claims the first unit whose dependencies are done (an exclusive file per unit in a
+scratch folder) and compiles it into the shared cache, from which the other process then loads it. Then
+this process calibrates a synthetic person and steps it through a Pipeline: the check that nothing is
+left to compile.
 """
 from __future__ import annotations
 
@@ -50,7 +50,6 @@ class Unit(NamedTuple):
     after: tuple[str, ...]              # units whose kernels this one's call (and so must find compiled)
     compile: Callable[[str], object]    # given the layout
     main: bool = False                  # only the process that called warm_up may do it
-    second: bool = False                # ... only the other one, while it runs (then the first takes it)
 
 
 def _fields(*names):
@@ -116,13 +115,14 @@ def _ik_parts(layout):
     _quat_from_rot.compile((_M2, _V, _V))
 
 
-# the parts of the online step, longest first (two processes take them in this order): the stages and the
-# kernels they call through pointers (dynamics.stage_call) wait for nothing; what they link (the IK's
-# root frame, the orientations' frame) comes before them
+# the parts of the online step and what only the calibration needs (the body kernel's constructor,
+# Orientation.measured, kernels.placements), longest first (two processes take them in this order, so
+# that both end together): the stages and the kernels they call through pointers (dynamics.stage_call)
+# wait for nothing; what one links (the IK's root frame, the orientations' frame) comes before it
 _PARTS = (
     Unit("aba_hybrid", "forward dynamics", (), _callee("aba_hybrid")),
-    Unit("limb_step", "inverse kinematics", (), _callee("limb_step")),
     Unit("jumps", "inverse kinematics", (), _callee("jump_step")),
+    Unit("limb_step", "inverse kinematics", (), _callee("limb_step")),
     # the bone orientations' frame, for publish's arrays (Orientation.measured's are of the same types)
     Unit("orient_frame", "publishing", (), _kernel(
         orient_frame, "orient_order", "lparent", "orient_ref", "orient_R", "joints_out", "orient_O", "orient",
@@ -132,30 +132,25 @@ _PARTS = (
          _stages(("sanitise", (_P, _TRK)), ("restart", (_F8,)), ("measure", (_F8,)), ("occlusion", (_F8,)))),
     Unit("ik parts", "inverse kinematics", (), _ik_parts),
     Unit("ik_frame", "inverse kinematics", ("ik parts",), _callee("ik_frame")),
-    Unit("measured_torques", "inverse dynamics", (), _stages(("measured_torques", (_B1,)))),
     Unit("detect", "detector", (), _stages(("detect", (_B1,)), ("attribute", (_F8,)))),
+    Unit("measured_torques", "inverse dynamics", (), _stages(("measured_torques", (_B1,)))),
     Unit("learn", "detector", (), _stages(("learn", (_F8, _B1)), ("advance_modes", (_F8,)))),
     Unit("simulate", "forward dynamics", (), _stages(("simulate", (_F8, _B1)))),
-    Unit("rnea", "inverse dynamics", (), _callee("rnea")),
     Unit("point_repair", "detector", (), _stages(("point_repair", ()))),
+    Unit("rnea", "inverse dynamics", (), _callee("rnea")),
+    Unit("body kernel", "body model", (), _body_kernel),
     Unit("blend", "publishing", (), _stages(("blend", (_F8,)))),
-)
-# what only the calibration needs (the body kernel's constructor, Orientation.measured, kernels.placements):
-# last in the list and left to the second process while it runs
-_CALIBRATION = (
-    Unit("body kernel", "body model", (), _body_kernel, second=True),
-    Unit("orient_measured", "body model", ("ik parts", "orient_frame"), _orient_measured, second=True),
-    Unit("placements", "body model", (), _placements, second=True),
+    Unit("placements", "body model", (), _placements),
+    Unit("orient_measured", "body model", ("ik parts", "orient_frame"), _orient_measured),
 )
 UNITS = (
     # the step first, here, where the check runs: it calls its stages through pointers
     # (dynamics.stage_call), so its compile needs none of them and compiles none again
     Unit("step", "online step", (), lambda layout: K.step.compile((online_state.kernel_type(), _P, _TRK, _F8)),
          main=True),
-) + _PARTS + _CALIBRATION + (
+) + _PARTS + (
     # the check's person calibrated (a few hundredths of a second once every kernel is there)
-    Unit("calibration", "online step", tuple(u.name for u in _PARTS + _CALIBRATION),
-         lambda layout: _calibrated(layout), main=True),
+    Unit("calibration", "online step", tuple(u.name for u in _PARTS), lambda layout: _calibrated(layout), main=True),
 )
 
 
@@ -244,11 +239,9 @@ class _Board:
 
 def _next(board: _Board, pending: list[Unit], main: bool, orphans: bool) -> Unit | None:
     """The first pending unit whose dependencies are done that this process (`main`: the one that called
-    warm_up) wins (or, with `orphans`, the other process being gone: one it claimed without finishing, and
-    those left to it)."""
+    warm_up) wins (or, with `orphans`, the other process being gone: one it claimed without finishing)."""
     for u in pending:
-        mine = not u.main if not main else orphans or not u.second
-        if mine and all(board.done(a) for a in u.after) and \
+        if (main or not u.main) and all(board.done(a) for a in u.after) and \
                 (board.claim(u.name) or (orphans and not board.done(u.name))):
             return u
     return None

@@ -80,11 +80,11 @@ def test_progress_on_a_terminal_updates_one_line_and_says_when_it_compiled():
     assert quick.getvalue().endswith("\r\x1b[K") and "\n" not in quick.getvalue()
 
 
-def test_the_step_is_first_for_the_first_process_and_the_calibrations_kernels_for_the_second(tmp_path):
+def test_the_step_is_first_for_the_first_process_then_both_take_the_parts_in_order(tmp_path):
     """The step calls its stages through pointers (dynamics.stage_call), so it waits for nothing and the
-    first process takes it at once while the second takes the longest part; the calibration's kernels are
-    the second's while it runs, and the check waits for every part; once the second is gone, the first
-    takes what it left."""
+    first process takes it at once while the second takes the longest part; then each takes the next part
+    whose dependencies are done (a part waiting for one is passed over), the check waits for every part,
+    and once the second is gone, the first takes what it left."""
     from physkel.dynamics import warm
 
     step = warm.UNITS[0]
@@ -95,14 +95,20 @@ def test_the_step_is_first_for_the_first_process_and_the_calibrations_kernels_fo
     pending = list(warm.UNITS)
     assert warm._next(board, pending, main=False, orphans=False).name == "aba_hybrid"
     assert warm._next(board, pending, main=True, orphans=False).name == "step"
-    for u in warm.UNITS:        # every part of the step done
-        if not (u.main or u.second):
+    assert warm._next(board, pending, main=True, orphans=False).name == "jumps"
+    board.claim("limb_step")
+    assert warm._next(board, pending, main=False, orphans=False).name == "orient_frame"
+    # publish waits for orient_frame: the next part that waits for nothing is taken
+    assert warm._next(board, pending, main=True, orphans=False).name == "measure"
+    board.finish("orient_frame")
+    assert warm._next(board, pending, main=False, orphans=False).name == "publish"
+    for u in warm.UNITS:        # every part but the last done
+        if not u.main and u.name != "orient_measured":
             board.claim(u.name)
             board.finish(u.name)
     board.finish("step")
-    pending = [u for u in warm.UNITS if u.second or u.name == "calibration"]
-    assert warm._next(board, pending, main=True, orphans=False) is None     # the rest is the second's
-    assert warm._next(board, pending, main=False, orphans=False).name == "body kernel"
-    assert warm._next(board, pending, main=True, orphans=True).name == "body kernel"    # claimed, not done
-    assert warm._next(board, [u for u in pending if u.name == "placements"], main=True,
-                      orphans=True).name == "placements"
+    last = [u for u in warm.UNITS if u.name in ("orient_measured", "calibration")]
+    assert warm._next(board, last, main=True, orphans=False).name == "orient_measured"
+    assert warm._next(board, last, main=True, orphans=False) is None        # the check waits for it
+    assert warm._next(board, last, main=False, orphans=False) is None       # and is the first's
+    assert warm._next(board, last, main=True, orphans=True).name == "orient_measured"    # claimed, not done
