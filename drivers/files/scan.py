@@ -28,17 +28,13 @@ class RecordingError(ValueError):
 
 
 @njit(cache=True, nogil=True)
-def _scan(buf, sep):
-    """Numbers of `buf` (uint8) split on blanks and on byte `sep` (-1 for none); returns values, per-line
-    counts, per-line byte starts, and the index and byte of the first token that is not a number (-1)."""
+def _scan(buf, sep, values, counts, starts):
+    """Numbers of `buf` (uint8) split on blanks and on byte `sep` (-1 for none) into `values` (room for
+    len(buf) // 2 + 1), numbers per line into `counts` and each line's first byte into `starts` (zeros, one
+    per line); returns how many values, and the line and byte of the first token that is not a number
+    (-1). The caller allocates: allocating here, and returning the arrays, was a third of its compile,
+    which a daemon replaying a file does before its first frame."""
     n = buf.size
-    lines = 1
-    for i in range(n):
-        if buf[i] == 10:
-            lines += 1
-    values = np.empty(n // 2 + 1)
-    counts = np.zeros(lines, np.int64)
-    starts = np.zeros(lines, np.int64)
     line, nv, i = 0, 0, 0
     while i < n:
         c = buf[i]
@@ -85,9 +81,9 @@ def _scan(buf, sep):
                 j += 1
             digits *= edigits > 0
             exponent += sign * e
-        end = j >= n or buf[j] in (32, 9, 13, 10, sep)
+        end = j >= n or buf[j] == 32 or buf[j] == 9 or buf[j] == 13 or buf[j] == 10 or buf[j] == sep
         if digits == 0 or not end:
-            return values[:nv], counts, starts, line, i
+            return nv, line, i
         v = float(mantissa)
         if mantissa == 0:
             v = 0.0                               # 0e99999: zero, not 0 * inf
@@ -98,12 +94,12 @@ def _scan(buf, sep):
         else:
             v = v / 1e22 / 10.0 ** (-exponent - 22)
         if v == np.inf:
-            return values[:nv], counts, starts, line, i
+            return nv, line, i
         values[nv] = -v if negative else v
         nv += 1
         counts[line] += 1
         i = j
-    return values[:nv], counts, starts, -1, -1
+    return nv, -1, -1
 
 
 class Text:
@@ -116,8 +112,11 @@ class Text:
                  locate: Callable[[int], str] | None = None):
         self.source, self.data, self._sep, self.failed_at = source, data, sep, -1
         self.locate = locate or (lambda i: f"line {first_line + i}")
-        self.values, counts, self.starts, self.bad, self._bad_at = _scan(np.frombuffer(data, np.uint8),
-                                                                         sep[0] if sep else -1)
+        lines = data.count(b"\n") + 1
+        values, counts, self.starts = np.empty(len(data) // 2 + 1), np.zeros(lines, np.int64), np.zeros(lines, np.int64)
+        nv, self.bad, self._bad_at = _scan(np.frombuffer(data, np.uint8), sep[0] if sep else -1, values, counts,
+                                           self.starts)
+        self.values = values[:nv]
         n = len(counts) if self.bad < 0 else self.bad + 1
         while n and self.bad != n - 1 and counts[n - 1] == 0:
             n -= 1
