@@ -290,12 +290,18 @@ class WarmUp:
     """A warm-up begun (`begin`): on a first run with jobs > 1 the second process is already compiling,
     so a caller can open its sensor meanwhile and then `finish` it."""
 
-    def __init__(self, jobs: int | None = None, online: bool = True):
+    def __init__(self, jobs: int | None = None, online: bool = True,
+                 helper: tuple[Path, subprocess.Popen] | None = None):
         self.t0 = time.perf_counter()
         jobs = jobs if jobs is not None else min(2, os.cpu_count() or 1)
         self.cached = not online or _step_cached()
-        self.folder = None if self.cached else Path(tempfile.mkdtemp(prefix="physkel-warm-"))
-        self.helper = _start_helper(self.folder) if self.folder is not None and jobs > 1 else None
+        self.folder, self.helper = helper if helper is not None else (None, None)
+        if self.cached or jobs < 2:
+            self.cancel()       # a second process started already (see begin) has nothing to do
+            self.folder = self.helper = None
+        if not self.cached and self.folder is None:
+            self.folder = Path(tempfile.mkdtemp(prefix="physkel-warm-"))
+            self.helper = _start_helper(self.folder) if jobs > 1 else None
 
     def cancel(self) -> None:
         """Stop the second process (if it still runs) and clear the board."""
@@ -373,11 +379,14 @@ class WarmUp:
         return time.perf_counter() - self.t0
 
 
-def begin(jobs: int | None = None, online: bool = True) -> WarmUp:
+def begin(jobs: int | None = None, online: bool = True,
+          helper: tuple[Path, subprocess.Popen] | None = None) -> WarmUp:
     """Start a warm-up: with `jobs` > 1 (default: 2 where there are two cores or more) on a first run,
     the second process starts compiling the online kernels now (their types need no layout); `finish`
-    it once the layout is known."""
-    return WarmUp(jobs, online)
+    it once the layout is known. `helper`: that second process started already on its board folder
+    (`python -m physkel.dynamics.warm FOLDER PID`, as `physkel serve` does before it imports numba), taken
+    over here, or stopped when nothing needs compiling."""
+    return WarmUp(jobs, online, helper)
 
 
 def warm_up(progress: Progress | None = None, *, layout: str = "kinect_v2", online: bool = True,
@@ -388,9 +397,11 @@ def warm_up(progress: Progress | None = None, *, layout: str = "kinect_v2", onli
 
 
 if __name__ == "__main__":      # the second process of a warm-up: take units until all are done
-    # (or the process that started it is gone: a daemon stopped during its start-up exits at once). Its
-    # units' types are the same for every layout: it compiles them for kinect_v2's arrays.
+    # (or the process that started it is gone: a daemon stopped during its start-up exits at once), unless
+    # the cache holds them (started before its parent could tell). Its units' types are the same for every
+    # layout: it compiles them for kinect_v2's arrays.
     _folder, _parent = Path(sys.argv[1]), int(sys.argv[2])
-    _work("kinect_v2", _Board(_folder), False, alive=lambda: os.getppid() == _parent)
+    if not _step_cached():
+        _work("kinect_v2", _Board(_folder), False, alive=lambda: os.getppid() == _parent)
     if os.getppid() != _parent:     # nobody else will clear the board
         shutil.rmtree(_folder, ignore_errors=True)

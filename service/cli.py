@@ -100,10 +100,41 @@ def _analyze(args: argparse.Namespace) -> int:
 SAMPLE = Path(__file__).resolve().parent / "samples" / "Ges01_wavehand.csv"
 
 
-def _serve(args: argparse.Namespace) -> int:
-    from physkel.service.daemon import serve
+def _warm_helper() -> tuple[Path, "subprocess.Popen"] | None:
+    """The kernels' second compiling process (dynamics.warm's: `python -m physkel.dynamics.warm FOLDER
+    PID`), started before this process imports numba and the kernels' modules (half a second), so that on
+    a first start both cores compile from the first moment; dynamics.warm.begin takes it over, or stops it
+    when the kernels are cached (it exits by itself then too). None on one core."""
+    import shutil
+    import subprocess
+    import tempfile
 
-    return serve(_config(args, service=True))
+    if (os.cpu_count() or 1) < 2:
+        return None
+    folder = Path(tempfile.mkdtemp(prefix="physkel-warm-"))
+    try:
+        return folder, subprocess.Popen([sys.executable, "-m", "physkel.dynamics.warm", str(folder), str(os.getpid())],
+                                        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                        stderr=subprocess.DEVNULL)
+    except OSError:
+        shutil.rmtree(folder, ignore_errors=True)
+        return None         # then the daemon starts it, as any warm-up does
+
+
+def _serve(args: argparse.Namespace) -> int:
+    helper = _warm_helper()
+    try:
+        from physkel.service.daemon import serve
+
+        config = _config(args, service=True)
+    except BaseException:
+        if helper is not None:
+            import shutil
+
+            helper[1].kill()
+            shutil.rmtree(helper[0], ignore_errors=True)
+        raise
+    return serve(config, helper)
 
 
 def _demo(args: argparse.Namespace) -> int:

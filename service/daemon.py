@@ -33,13 +33,14 @@ RETRY = (0.5, 5.0)    # s: first and longest wait before reopening a lost sensor
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
 
 
-def serve(config: dict) -> int:
+def serve(config: dict, helper=None) -> int:
     """The daemon from the command line: stop signals taken at once, then start-up, then `run`.
 
     The signals are blocked in every thread and taken by one thread of their own (sigwait), because a
     Python handler runs only between bytecodes of the main thread, and the first start-up spends tens of
     seconds inside LLVM compiling kernels: a stop then would wait for the compiler. During start-up the
-    signal thread logs "stopped" and ends the process at once (exit 0); afterwards it sets the stop event."""
+    signal thread logs "stopped" and ends the process at once (exit 0); afterwards it sets the stop event.
+    `helper`: the warm-up's second process started already (dynamics.warm.begin)."""
     started: list[Daemon] = []
 
     def take_signals() -> None:
@@ -57,7 +58,7 @@ def serve(config: dict) -> int:
     threading.Thread(target=take_signals, name="signals", daemon=True).start()
     log.info("starting", extra={"event": "starting", "sensor": config["sensor"]["id"],
                                 "source": public_config(config)["sensor"]["source"]})
-    started.append(Daemon(config))
+    started.append(Daemon(config, helper))
     return started[0].run()
 
 
@@ -106,7 +107,7 @@ class Stats:
 
 
 class Daemon:
-    def __init__(self, config: dict):
+    def __init__(self, config: dict, helper=None):
         self.config = config
         self.public = public_config(config)          # what info and status show (no local paths)
         self.sensor = config["sensor"]["id"]
@@ -116,7 +117,8 @@ class Daemon:
         self.state = "starting"
         self.started = time.time()
         self.latest: bytes | None = None      # the last published message (one reference swap per frame)
-        warming = warm.begin()      # on a first run the second compiling process starts while the source opens
+        # on a first run the second compiling process runs (or starts) while the source opens
+        warming = warm.begin(helper=helper)
         try:
             self.source = open_source(config["sensor"]["source"])
         except BaseException:

@@ -112,3 +112,22 @@ def test_the_step_is_first_for_the_first_process_then_both_take_the_parts_in_ord
     assert warm._next(board, last, main=True, orphans=False) is None        # the check waits for it
     assert warm._next(board, last, main=False, orphans=False) is None       # and is the first's
     assert warm._next(board, last, main=True, orphans=True).name == "orient_measured"    # claimed, not done
+
+
+def test_a_second_process_started_early_is_stopped_or_exits_when_the_kernels_are_cached():
+    """`physkel serve` starts the warm-up's second process before it imports numba (service.cli); with
+    every kernel in the cache, begin stops it and clears its folder, and on its own it exits having
+    claimed nothing."""
+    from physkel.dynamics import warm
+    from physkel.service.cli import _warm_helper
+
+    warm_up(library=False, jobs=1)       # everything in the cache
+    folder, proc = _warm_helper()
+    warming = warm.begin(jobs=2, helper=(folder, proc))
+    assert warming.cached and warming.helper is None and warming.folder is None
+    assert proc.poll() is not None and not folder.exists()
+
+    folder, proc = _warm_helper()
+    assert proc.wait(120) == 0
+    assert list(folder.iterdir()) == []
+    folder.rmdir()
