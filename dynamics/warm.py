@@ -251,8 +251,10 @@ def _work(layout: str, board: _Board, main: bool, on_start: Callable[[Unit], Non
           on_done: Callable[[Unit], None] | None = None, alive: Callable[[], bool] = lambda: True) -> dict:
     """Compile units until every one is done, by this process or the other, while `alive()` says the
     other still runs (once it does not, `main` takes over the units it left, the second process stops);
-    on_start(unit) before this process compiles one, on_done(unit) as each is seen done. Returns what
-    this process's units returned, by name."""
+    on_start(unit) before this process compiles one, on_done(unit) as each is seen done. `main` loads each
+    unit the other did from the cache as it sees it done, between its own: the check needs them all here,
+    and loaded at the end they were a third of a second with the other process idle. Returns what this
+    process's units returned, by name."""
     pending = [u for u in UNITS if main or not u.main]
     results = {}
     while pending:
@@ -262,6 +264,8 @@ def _work(layout: str, board: _Board, main: bool, on_start: Callable[[Unit], Non
         finished = [u for u in pending if board.done(u.name)]
         for u in finished:
             pending.remove(u)
+            if main:
+                u.compile(layout)       # found in the cache
             if on_done:
                 on_done(u)
         unit = _next(board, pending, main, orphans=not other)
@@ -362,9 +366,10 @@ class WarmUp:
                     helper = self.helper
                     results = _work(layout, board, True, lambda u: start(u.group), unit_done,
                                     lambda: helper.poll() is None)
-                    helper.wait()
                 pipe, frames = results["calibration"]
-        finally:        # also when interrupted (a stop signal during start-up): the helper goes too
+        finally:        # also when interrupted (a stop signal during start-up): the helper goes too. Once
+            # every unit is done it is only exiting (a third of a second, numba's and the interpreter's
+            # shutdown), which nobody needs to wait for
             self.cancel()
         if online:
             for f in frames:        # the check: the online step loaded whole, nothing compiled
