@@ -52,7 +52,7 @@ STAGES = {
 # the kernels of other modules that stages call through a pointer: name -> (its module in dynamics, its
 # argument types: a name is the type of that field of the body kernel, as the stages pass them; its
 # return type). Another call of them (the offline code, the calibration) links them as usual
-_Q, _TAU = numba.float64[::1], numba.float64[::1]       # the configuration / velocity vectors they return
+_VEC = numba.float64[::1]       # the configuration, velocity or torque vector they return
 _MODEL = ("parent", "axis", "E_tree", "r_tree", "I")
 KERNELS = {
     "jump_step": ("jumps", (
@@ -68,11 +68,11 @@ KERNELS = {
     # q0 (q_out[:7]), q_prev (a row of hist_q) and q are of q_m's type, dirs P's, use_dir no_use's
     "ik_frame": ("ik", (
         "bone_joint", "bone_parent", "parent_frame", "a1", "a2", "d0", "arc", "pelvis", "joint_offset", "P", "ok",
-        "P", "no_use", "q_m", "q_m", "q_m", "held", "Rb", "jp", "W3"), _Q),
-    "rnea": ("kernels", (*_MODEL, "q_m", "v_m", "a_m", "g", "E", "r", "vb", "ab", "fb", "h6", "tau"), _TAU),
+        "P", "no_use", "q_m", "q_m", "q_m", "held", "Rb", "jp", "W3"), _VEC),
+    "rnea": ("kernels", (*_MODEL, "q_m", "v_m", "a_m", "g", "E", "r", "vb", "ab", "fb", "h6", "tau"), _VEC),
     "aba_hybrid": ("kernels", (
         *_MODEL, "q_sim", "v_sim", "a_m", "tau2", "simb", "g", "E", "r", "vb", "c", "IA", "pA", "U", "dd", "u",
-        "ab", "T", "h6", "qdd"), _TAU),
+        "ab", "T", "h6", "qdd"), _VEC),
 }
 # each callee's row of the kernel's stage_addr: the stages, then the kernels
 SLOT = {name: k for k, name in enumerate((*STAGES, *KERNELS))}
