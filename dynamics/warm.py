@@ -8,10 +8,10 @@ The online step calls its stages, and they the heavy kernels of other modules (h
 frame, the jump and occlusion tests), through pointers (dynamics.stage_call), so none of them waits for
 another and none is compiled twice: the step comes first, in this process, the rest longest first, what
 only the calibration needs among them. With jobs > 1 a second process, started at once, takes units from
-the same list: each process claims the first unit whose dependencies are done (an exclusive file per unit in a
-scratch folder) and compiles it into the shared cache, from which the other process then loads it. Then
-this process calibrates a synthetic person and steps it through a Pipeline: the check that nothing is
-left to compile.
+the same list: each process claims the first unit whose dependencies are done (an exclusive file per unit
+in a scratch folder) and compiles it into the shared cache, from which this process loads what the other
+did. Then this process calibrates a synthetic person and steps it through a Pipeline: the check that
+nothing is left to compile.
 """
 from __future__ import annotations
 
