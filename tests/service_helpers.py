@@ -36,6 +36,9 @@ def session(mode="peer", listen=(), connect=()) -> zenoh.Session:
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    # a daemon started with the test listens a few seconds later: retry every 0.1-0.5 s instead of Zenoh's
+    # 1 s doubling to 4 s, or the connection can land after a short replay has already been published
+    c.insert_json5("connect/retry", '{"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}')
     return zenoh.open(c)
 
 
