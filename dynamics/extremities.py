@@ -17,7 +17,12 @@ per joint:
 - repairs end with the evidence: a rejected offset that stays put for HOLD_FRAMES frames (the hand did
   change its shape) becomes the expected one.
 One frame at a time, causal: the online step calls it after forward kinematics, offline runs it over the
-corrected frames.
+corrected frames. Online, a body's calibration frames (before its model and kernel exist) are judged the
+same way by calibration_rejects, against the running average of the accepted calibration offsets before
+them, with a spread that a spike among them cannot inflate (the median change of the offset); the kernel
+then starts from the last accepted calibration offset (initial_offsets), so a person who just stepped in
+is protected from the first frames, not from the first frame after calibration plus one (issue 10: a hand
+tip spiking on one of those frames reached the game).
 """
 import numpy as np
 from numba import njit
@@ -27,10 +32,13 @@ from .numba_cache import CALLEE_ONLY, configure
 configure()
 
 DEVIATION_MIN = 0.06    # m: the Kinect's hand-tip noise (8 mm per axis on each end) stays below this
+Z_REF = 2.5             # m: the depth the running residual is expressed at (as dynamics.jumps)
+Z_MIN, Z_MAX = 0.5, 8.0     # m: depths beyond these are clamped (a frame whose origin is not the sensor)
 DEVIATION_SHARE = 0.5   # of the joint's length
 SPREAD = 3.5            # times the running mean residual
 SPREAD_WEIGHT = 1.0 / 30.0   # per frame: the running mean residual forgets over about a second
 HOLD_FRAMES = 6         # a rejected offset this steady is the hand's new shape
+MIN_CALIBRATION = 5     # calibration frames before one is judged (as dynamics.jumps)
 AVERAGE = 0.7           # weight of an accepted offset in the running expected one
 # Output states (dynamics.frames) and cause bits (dynamics.frames.CAUSE_*), repeated for the compiled code.
 VALID, INFERRED_VALID, REPAIRED, HELD = 0, 1, 2, 3
@@ -55,13 +63,75 @@ def extremity_plan(model, lengths):
             np.array([lengths_in[k] for k in joints], np.float64))
 
 
+def _split(r, X):
+    """(axial, lateral, z) of offsets' residuals r (n, 3) of joints at X (n, 3): the parts along and across
+    the ray from the sensor, and the depth factor (z / Z_REF, clamped) as extremity_step takes them."""
+    d = np.linalg.norm(X, axis=1)
+    ax = (r * X).sum(axis=1) / np.maximum(d, 1e-9)
+    lat = np.sqrt(np.maximum((r * r).sum(axis=1) - ax * ax, 0.0))
+    return ax, lat, np.clip(d, Z_MIN, Z_MAX) / Z_REF
+
+
+def calibration_rejects(layout, P_before, P, ok, carried):
+    """The constraint over a body's calibration frames, before its model exists (online, frame by frame):
+    whether each joint of P (J, 3; NaN where not ok) is an unmodelled one whose offset from its anchor
+    leaves the offset expected from the accepted calibration frames P_before (n, J, 3) before it (their
+    running average, as extremity_step keeps it) by more than the tolerance extremity_step would give it
+    there (the spread: the median change of the offset from frame to frame, which a spike among them does
+    not move; the length: the median one). Judged from MIN_CALIBRATION frames on; not where the anchor or
+    the hand is `carried` (J,) (put back by the jump test: an offset from it means nothing). A rejected
+    joint is put back in P at its anchor plus the expected offset (a spike in the first frames neither
+    reaches the game nor the body's lengths)."""
+    out = np.zeros(layout.n_joints, np.bool_)
+    if len(P_before) < MIN_CALIBRATION:
+        return out
+    for k in range(layout.n_joints):
+        p = layout.parents[k]
+        if layout.modelled[k] or p < 0 or not (ok[k] and ok[p]) or carried[p] or \
+                any(carried[c] for c in layout.children(p) if layout.modelled[c]):
+            continue
+        seen = np.isfinite(P_before[:, k] - P_before[:, p]).all(axis=1)
+        m, X = P_before[seen, k] - P_before[seen, p], P_before[seen, k]
+        if len(m) < 3:
+            continue
+        ref = m[0].copy()
+        for x in m[1:]:
+            ref += AVERAGE * (x - ref)
+        length = float(np.median(np.linalg.norm(m, axis=1)))
+        ax, lat, z = _split(np.diff(m, axis=0), X[1:])
+        spread = float(np.median(np.sqrt(ax * ax / z ** 4 + lat * lat / z ** 2)))
+        now = P[k] - P[p]
+        ax, lat, z = (float(v[0]) for v in _split((now - ref)[None], P[k][None]))
+        base = max(DEVIATION_MIN, DEVIATION_SHARE * length)
+        tol, t_lat = max(base, SPREAD * spread * z * z), max(base, SPREAD * spread * z)
+        if ax * ax / (tol * tol) + lat * lat / (t_lat * t_lat) > 1.0 or abs(np.linalg.norm(now) - length) > tol:
+            out[k] = True
+            P[k] = P[p] + ref
+    return out
+
+
+def initial_offsets(P, ext_joint, ext_anchor):
+    """((E, 3), (E,)) the expected offset each extremity starts at, and whether it has one: its offset from
+    its anchor on the last frame of P (n, J, 3; NaN where missing), a body's accepted calibration frames
+    (the running average extremity_step keeps weighs the last accepted offset most)."""
+    ref = np.zeros((len(ext_joint), 3))
+    have = np.zeros(len(ext_joint), np.bool_)
+    for e, (k, a) in enumerate(zip(ext_joint, ext_anchor)):
+        m = P[:, k] - P[:, a]
+        seen = np.flatnonzero(np.isfinite(m).all(axis=1))
+        if len(seen):
+            ref[e], have[e] = m[seen[-1]], True
+    return ref, have
+
+
 def initial_spread(P, ext_joint, ext_anchor):
     """(E,) the running mean residual each extremity starts at: the mean change of its offset from its
     anchor between consecutive frames of P (n, J, 3; NaN where missing), a body's first frames. A far or
     noisy hand is given the tolerance its own noise needs from the first frame, not a near one's."""
     out = np.zeros(len(ext_joint))
     for e, (k, a) in enumerate(zip(ext_joint, ext_anchor)):
-        step = np.linalg.norm(np.diff(P[:, k] - P[:, a], axis=0), axis=1)
+        ax, lat, z = _split(np.diff(P[:, k] - P[:, a], axis=0), P[1:, k])
+        step = np.sqrt(ax * ax / z ** 4 + lat * lat / z ** 2)
         step = step[np.isfinite(step)]
         if len(step) >= 2:
             out[e] = float(step.mean())
@@ -79,20 +149,32 @@ def extremity_step(ext_joint, ext_anchor, ext_hand, ext_length, P, ok, trk, trus
     for e in range(ext_joint.shape[0]):
         k, p = ext_joint[e], ext_anchor[e]
         length = ext_length[e]
-        tol = max(DEVIATION_MIN, SPREAD * spread[e])
+        base = DEVIATION_MIN
         if np.isfinite(length):
-            tol = max(tol, DEVIATION_SHARE * length)
+            base = max(base, DEVIATION_SHARE * length)
         resid = 0.0
         accept = False
         measured = ok[k] and ok[p] and trusted[p] and trusted[ext_hand[e]]
+        # the tolerances across and along the ray from the sensor (the running residual at Z_REF, grown with
+        # the depth as the sensor's noise: laterally as z, axially as z^2); tol the larger, for the length
+        d = np.sqrt(P[k, 0] ** 2 + P[k, 1] ** 2 + P[k, 2] ** 2) if ok[k] else Z_REF
+        z = min(Z_MAX, max(Z_MIN, d)) / Z_REF
+        t_lat = max(base, SPREAD * spread[e] * z)
+        tol = max(base, SPREAD * spread[e] * z * z)
         if measured:
             m0, m1, m2 = P[k, 0] - P[p, 0], P[k, 1] - P[p, 1], P[k, 2] - P[p, 2]
             size = np.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
             fits_length = not np.isfinite(length) or abs(size - length) <= tol
             if have_ref[e]:
-                resid = np.sqrt((m0 - ref[e, 0]) ** 2 + (m1 - ref[e, 1]) ** 2 + (m2 - ref[e, 2]) ** 2)
-                accept = resid <= tol and fits_length
-                spread[e] += SPREAD_WEIGHT * (min(resid, tol) - spread[e])
+                r0, r1, r2 = m0 - ref[e, 0], m1 - ref[e, 1], m2 - ref[e, 2]
+                resid = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+                ax = (r0 * P[k, 0] + r1 * P[k, 1] + r2 * P[k, 2]) / d if d > 1e-9 else 0.0
+                lat2 = max(resid * resid - ax * ax, 0.0)
+                accept = ax * ax / (tol * tol) + lat2 / (t_lat * t_lat) <= 1.0 and fits_length
+                # the residual at Z_REF (what the sensor's noise there would make of it), clipped at the
+                # tolerance there: a burst of glitches cannot widen it
+                at_ref = np.sqrt(ax * ax / (z * z * z * z) + lat2 / (z * z))
+                spread[e] += SPREAD_WEIGHT * (min(at_ref, max(tol / (z * z), t_lat / z)) - spread[e])
             else:
                 accept = fits_length
             if not accept:

@@ -9,14 +9,14 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .frames import (CAUSE_ACCEL, CAUSE_MISSING, HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, REPAIRED, TRACKED, VALID,
+from .frames import (CAUSE_ACCEL, CAUSE_MISSING, CAUSE_OFFSET, HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, REPAIRED, TRACKED, VALID,
                      Body, CorrectedBody, CorrectedFrame, Frame, PackedLayout, Recording)
 
 from . import gravity as grav
 from . import kernels
 from . import online_step as K
 from .detector import depth, subtree_mask
-from .extremities import extremity_plan, initial_spread
+from .extremities import calibration_rejects, extremity_plan, initial_offsets, initial_spread
 from .occlusion import limb_plan
 from .ik import plan
 from .jumps import CalibrationJumps, initial_state, jump_plan
@@ -145,6 +145,7 @@ class BodyState:
         modelled = np.array(lay.modelled)
         swap_pairs = leg_pairs(lay)
         ext_joint, ext_anchor, ext_hand, ext_length = extremity_plan(model, lengths)
+        ext_ref, ext_have = initial_offsets(P, ext_joint, ext_anchor)
         orientation = self.orientation
         jump_nbr, jump_w, jump_len = jump_plan(lay, model.bone_length)
         jump_hist, jump_t, jump_have, jump_scale = initial_state(P, np.array(self.calib_t), jump_nbr, jump_w)
@@ -171,7 +172,8 @@ class BodyState:
             jump_w=jump_w, jump_len=jump_len, jump_hist=jump_hist, jump_t=jump_t, jump_have=jump_have,
             jump_scale=jump_scale, jump_run=self.calib_jumps.run, jump_e_last=self.calib_jumps.e_last,
             len_ref=np.linalg.norm(model.joint_offset, axis=1),
-            len_spread=self._length_spread(P), ext_spread=initial_spread(P, ext_joint, ext_anchor),
+            len_spread=self._length_spread(P), ext_spread=initial_spread(P, ext_joint, ext_anchor), ext_ref=ext_ref,
+            ext_have=ext_have,
             cfg=s.vector(),
             g=np.asarray(gravity, dtype=np.float64), floor=self._floors(model, Data(model)), q_sim=model.neutral(),
             q_out=model.neutral(), S2_t=np.full(2, np.nan), joints32=self.out[0], raw32=self.out[1],
@@ -214,9 +216,11 @@ class BodyState:
         floors[J + lay.root] = self.settings.accel_floor / 3.0
         return floors
 
-    def _passthrough(self, P: np.ndarray, S: np.ndarray, jumped: np.ndarray | None, X: np.ndarray) -> np.ndarray:
+    def _passthrough(self, P: np.ndarray, S: np.ndarray, jumped: np.ndarray | None, X: np.ndarray,
+                     offset: np.ndarray | None = None) -> np.ndarray:
         """While calibrating: the measurement P, with missing joints held where they were last seen and
-        joints that jumped (`jumped`, None: none) put back where X has them. Returns the usable joints."""
+        joints that jumped (`jumped`, None: none) put back where X has them (`offset`: those of them that
+        are hand tips or thumbs off their hands). Returns the usable joints."""
         good = usable(P, S)
         joints, raw, state, torque, _, cause, _ = self.out
         raw[:] = P
@@ -230,6 +234,8 @@ class BodyState:
         if jumped is not None:
             state[jumped] = REPAIRED
             cause[jumped] = CAUSE_ACCEL
+            if offset is not None:
+                cause[offset] = CAUSE_OFFSET
         return good
 
     def step(self, t: float, body: Body, sensor_gravity: np.ndarray | None = None
@@ -248,17 +254,24 @@ class BodyState:
         elif self.kernel is None:
             good = usable(P, S)
             jumped, X = None, None
+            offset = None
             if good.any():
                 X = np.where(good[:, None], P, np.nan)
-                if self.calib_P and self.calib_jumps.judge(np.stack(self.calib_P), np.array(self.calib_t), X, good,
-                                                           t):
-                    jumped = self.calib_jumps.jumped     # put back where its neighbours' motion takes it
+                if self.calib_P:
+                    before = np.stack(self.calib_P)
+                    if self.calib_jumps.judge(before, np.array(self.calib_t), X, good, t):
+                        jumped = self.calib_jumps.jumped     # put back where its neighbours' motion takes it
+                    # hand tips and thumbs: put back on their hands' expected offsets
+                    offset = calibration_rejects(self.layout, before, X, good, self.calib_jumps.jumped)
+                    if offset.any():
+                        jumped = offset if jumped is None else jumped | offset
                 self.calib_P.append(X)
                 self.calib_S.append(np.where(good, S, NOT_TRACKED).astype(np.uint8))
                 self.calib_t.append(float(t))
             if len(self.calib_P) >= self.settings.calibration:
                 self._build(sensor_gravity)
-            self.out[6][:] = self.orientation.measured(P, self._passthrough(P, S, jumped, X), self.last_good)
+            self.out[6][:] = self.orientation.measured(P, self._passthrough(P, S, jumped, X, offset),
+                                                     self.last_good)
         else:
             self._run = _entry_point(self.kernel)
             self.out[2][:] = 0       # the kernel's own states and causes start at zero, not at what
