@@ -180,3 +180,79 @@ def test_the_far_noisy_walk_is_left_alone_online():
     # measured: 0.08 % of the frame-joints (main 0.15 %); offline flags 2.5 % here (main 2.5 %), its
     # whole-recording torque detector's, which the jump test does not change
     assert false_flags <= 0.01, false_flags
+
+
+TIPS = [KINECT_V2.index(n) for n in ("HandTipLeft", "ThumbLeft", "HandTipRight", "ThumbRight")]
+
+
+def test_a_hand_tip_or_thumb_spike_in_a_body_s_first_frames_is_caught():
+    """A person who just stepped in, 3 m from the sensor: a hand tip or a thumb spikes on a frame the body
+    is calibrated from (the 6th to the 8th: dynamics.extremities.calibration_rejects) or on the first
+    ones the kernel judges (the 9th and 10th: it starts from the last accepted calibration offset), each
+    on its own short take cut from the walk; the same takes unspiked have no tip or thumb repaired."""
+    if not CLIP_01_01.exists():
+        pytest.skip(f"{CLIP_01_01} not present")
+    rec = read_recording(CLIP_01_01)
+    truth = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
+    truth += np.array([0.0, 0.0, 3.0]) - np.nanmean(truth[:, KINECT_V2.root], axis=0)
+    rng = np.random.default_rng(5)
+    caught, better, calm, n = 0, 0, 0, 0
+    for i, start in enumerate(range(0, len(truth) - 30, 30)):
+        clean = truth[start:start + 20] + rng.normal(0.0, 0.004, (20,) + truth.shape[1:])
+        k, at = TIPS[i % len(TIPS)], 5 + i % 5
+        P = clean.copy()
+        d = rng.normal(size=3)
+        P[at, k] += rng.uniform(0.10, 0.30) * d / np.linalg.norm(d)
+        for X, spiked in ((P, True), (clean, False)):
+            frames = [Frame(rec.frames[start + f].t, (Body(1, X[f], rec.frames[start].bodies[0].state),))
+                      for f in range(20)]
+            out = Pipeline(OnlineSettings(), rec.layout).run(Recording(rec.layout, "entry", frames,
+                                                                        sensor=rec.sensor))
+            S = np.stack([f.bodies[0].state for f in out])[:, TIPS]
+            if spiked:
+                b = out[at].bodies[0]
+                caught += b.state[k] == REPAIRED
+                better += (np.linalg.norm(b.joints[k] - truth[start + at, k])
+                           < np.linalg.norm(P[at, k] - truth[start + at, k]))
+            else:
+                calm += int((S == REPAIRED).sum())
+        n += 1
+    assert n >= 20
+    # measured: 22 of 22 caught, 22 published nearer the truth than the spike, no calm take flagged (main
+    # 01b4df0: 8 caught: the calibration frames and the kernel's first were not judged)
+    assert caught >= 0.85 * n, (caught, n)
+    assert better >= caught - 1, (better, caught)
+    assert calm == 0, calm
+
+
+def test_sideways_spikes_on_the_hand_tips_and_thumbs_of_a_far_noisy_body_are_caught():
+    """Hand tips and thumbs 4 m from the sensor (8 mm of jitter at 2.5 m), whose noise there is mostly along the ray: 8-15 cm spikes
+    across the ray (1-3 frames, one every 12 frames) are several times the noise there, though under the
+    axial noise's tolerance; the constraint on the hand judges the residual along and across the ray,
+    each against the running residual grown with the depth as the sensor's noise (dynamics.extremities).
+    The same walk unspiked: its tips and thumbs left alone."""
+    rec, _ = _far_walk(2, [], distance=4.0, jitter=0.008)
+    P0 = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
+    rng = np.random.default_rng(7)
+    events, P = [], P0.copy()
+    for n, start in enumerate(range(20, len(P) - 10, 12)):
+        k, length = TIPS[n % len(TIPS)], int(rng.integers(1, 4))
+        ray = P[start, k] / np.linalg.norm(P[start, k])
+        d = rng.normal(size=3)
+        d -= (d @ ray) * ray
+        P[start:start + length, k] += rng.uniform(0.08, 0.15) * d / np.linalg.norm(d)
+        events.append((k, start, start + length))
+    found, calm = [], 0.0
+    for X, spiked in ((P, True), (P0, False)):
+        frames = [Frame(f.t, (Body(f.bodies[0].id, X[i], f.bodies[0].state),)) for i, f in enumerate(rec.frames)]
+        out = Pipeline(OnlineSettings(), rec.layout).run(Recording(rec.layout, "tips", frames, sensor=rec.sensor))
+        flagged = np.stack([f.bodies[0].state for f in out]) == REPAIRED
+        if spiked:
+            found = [flagged[max(a - SLACK, 0):b + SLACK, k].any() for k, a, b in events]
+        else:
+            calm = float(flagged[:, TIPS].mean())
+    assert len(events) >= 50
+    # measured: 0.73 of the 55 (main 01b4df0, isotropic: 0.58); the unspiked tips and thumbs flagged on 0.18 %
+    # of their frames (main 0.18 %)
+    assert np.mean(found) >= 0.68, np.mean(found)
+    assert calm <= 0.01, calm
