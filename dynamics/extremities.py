@@ -7,10 +7,18 @@ per joint:
 - its expected offset is a running average of its accepted measured offsets (in the world: the hand's own
   frame, from a bone a few centimetres long measured to a centimetre, is noisier than the offset itself);
 - a measurement is accepted when its offset lies within the tolerance of the expected one and its length
-  within the tolerance of the calibrated length. The tolerance is max(DEVIATION_MIN, DEVIATION_SHARE x the
-  joint's length, SPREAD x the running mean residual): a person who turns the hands fast widens it, a
-  burst of glitches cannot (residuals enter the mean clipped at the tolerance). The *constraint residual*,
-  the distance to the expected offset, is published in place of a torque;
+  within the tolerance of the calibrated length. A depth sensor's error grows with the distance, along its
+  ray with the square of it and across it linearly (Khoshelham and Elberink 2012, "Accuracy and resolution
+  of Kinect depth data"): the residual's parts along and across the ray through the joint are judged each
+  against its own tolerance, max(DEVIATION_MIN, DEVIATION_SHARE x the joint's length, SPREAD x the running
+  mean residual x the depth factor: (z / Z_REF)^2 along, z / Z_REF across; the length against the larger).
+  The running mean residual is expressed at Z_REF (each part divided by its depth factor), so a hand tip
+  moved sideways 4 m from the sensor is judged by the noise across the ray there, not by the larger noise
+  along it. A person who turns the hands fast widens it, a burst of glitches cannot (residuals enter the
+  mean clipped at the tolerance). The 6 cm floor is the hand's shape, not the sensor's depth noise: a real
+  Kinect v2 tip or thumb departs from its running offset by 3-14 cm at its 99th percentile at 2.5-3.9 m
+  (docs/accuracy.md, branch recall4). The *constraint residual*, the distance to the expected offset, is
+  published in place of a torque;
 - otherwise the joint is repaired: the corrected anchor plus the expected offset. So it is while the hand
   or the anchor is itself repaired (their measurement is what failed, so an offset from it means nothing)
   and while the joint is missing (then held);
@@ -126,8 +134,9 @@ def initial_offsets(P, ext_joint, ext_anchor):
 
 def initial_spread(P, ext_joint, ext_anchor):
     """(E,) the running mean residual each extremity starts at: the mean change of its offset from its
-    anchor between consecutive frames of P (n, J, 3; NaN where missing), a body's first frames. A far or
-    noisy hand is given the tolerance its own noise needs from the first frame, not a near one's."""
+    anchor between consecutive frames of P (n, J, 3; NaN where missing), a body's first frames, expressed
+    at Z_REF as extremity_step keeps it. A far or noisy hand is given the tolerance its own noise needs from
+    the first frame, not a near one's."""
     out = np.zeros(len(ext_joint))
     for e, (k, a) in enumerate(zip(ext_joint, ext_anchor)):
         ax, lat, z = _split(np.diff(P[:, k] - P[:, a], axis=0), P[1:, k])

@@ -108,7 +108,7 @@ FIELDS = (
     # the extremities' constraint state (dynamics.extremities)
     Field("ext_ref", ("ext", 3), F8, STATE, "expected offset from the anchor"),
     Field("ext_have", ("ext",), B1, STATE, "an expected offset exists"),
-    Field("ext_spread", ("ext",), F8, STATE, "running mean residual"),
+    Field("ext_spread", ("ext",), F8, STATE, "running mean residual, expressed at extremities.Z_REF"),
     Field("ext_stable", ("ext",), I8, STATE, "frames the rejected offset has stayed put"),
     Field("ext_last", ("ext", 3), F8, STATE, "the last rejected offset"),
     # jumps: the accepted positions of the last two frames, the running noise scales (dynamics.jumps)
