@@ -26,11 +26,11 @@ per joint:
   change its shape) becomes the expected one.
 One frame at a time, causal: the online step calls it after forward kinematics, offline runs it over the
 corrected frames. Online, a body's calibration frames (before its model and kernel exist) are judged the
-same way by calibration_rejects, against the running average of the accepted calibration offsets before
-them, with a spread that a spike among them cannot inflate (the median change of the offset); the kernel
-then starts from the last accepted calibration offset (initial_offsets), so a person who just stepped in
-is protected from the first frames, not from the first frame after calibration plus one (issue 10: a hand
-tip spiking on one of those frames reached the game).
+same way by calibration_rejects, against the median of the accepted calibration offsets before them, with
+a spread that a spike among them cannot inflate (the median change of the offset); the kernel then starts
+from the last accepted calibration offset (initial_offsets), so a person who just stepped in is protected
+from the sixth frame on (MIN_CALIBRATION), not from the first frame after calibration plus one (issue 10: a
+hand tip spiking on one of those frames reached the game).
 """
 import numpy as np
 from numba import njit
@@ -84,7 +84,8 @@ def calibration_rejects(layout, P_before, P, ok, carried):
     """The constraint over a body's calibration frames, before its model exists (online, frame by frame):
     whether each joint of P (J, 3; NaN where not ok) is an unmodelled one whose offset from its anchor
     leaves the offset expected from the accepted calibration frames P_before (n, J, 3) before it (their
-    running average, as extremity_step keeps it) by more than the tolerance extremity_step would give it
+    median: the first MIN_CALIBRATION frames are not judged, and a spike among them would lead a running
+    average and reject the true offsets after it) by more than the tolerance extremity_step would give it
     there (the spread: the median change of the offset from frame to frame, which a spike among them does
     not move; the length: the median one). Judged from MIN_CALIBRATION frames on; not where the anchor or
     the hand is `carried` (J,) (put back by the jump test: an offset from it means nothing). A rejected
@@ -102,9 +103,7 @@ def calibration_rejects(layout, P_before, P, ok, carried):
         m, X = P_before[seen, k] - P_before[seen, p], P_before[seen, k]
         if len(m) < 3:
             continue
-        ref = m[0].copy()
-        for x in m[1:]:
-            ref += AVERAGE * (x - ref)
+        ref = np.median(m, axis=0)      # not their running average: a spike on an unjudged frame would lead it
         length = float(np.median(np.linalg.norm(m, axis=1)))
         ax, lat, z = _split(np.diff(m, axis=0), X[1:])
         spread = float(np.median(np.sqrt(ax * ax / z ** 4 + lat * lat / z ** 2)))

@@ -9,6 +9,7 @@ window, `cfg` the settings vector.
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numba
@@ -323,9 +324,11 @@ def _new_body_kernel(addresses, shapes):
     return _borrowing_kernel(addresses, shapes)
 
 
+@functools.cache
 def kernel_type() -> BodyKernelType:
     """The numba type of every body's kernel, from the table alone (GIVEN fields read-only, all arrays
-    C-contiguous, as `allocate` makes them): what the online step is compiled for, before any body exists."""
+    C-contiguous, as `allocate` makes them): what the online step is compiled for, before any body exists.
+    Built once (2 ms of building 150 field types: stage_call.addresses asks for it per stage, per body)."""
     return BodyKernelType([(f.name, types.Array(numba.from_dtype(f.dtype), len(f.shape), "C",
                                                 readonly=f.role == GIVEN)) for f in FIELDS])
 

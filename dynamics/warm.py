@@ -118,7 +118,10 @@ def _ik_parts(layout):
 # the parts of the online step and what only the calibration needs (the body kernel's constructor,
 # Orientation.measured, kernels.placements), longest first (two processes take them in this order, so
 # that both end together): the stages and the kernels they call through pointers (dynamics.stage_call)
-# wait for nothing; what one links (the IK's root frame, the orientations' frame) comes before it
+# wait for nothing; what one links (the IK's root frame, the orientations' frame) comes before it. numba
+# saves a function's cache index without a lock: two processes saving two overloads of one function at
+# once could lose one. kernels.rnea and kernels._I_times have two; their second comes only from the
+# calibration unit (this process, after every part), so no two saves of one function overlap: keep it so
 _PARTS = (
     Unit("aba_hybrid", "forward dynamics", (), _callee("aba_hybrid")),
     Unit("jumps", "inverse kinematics", (), _callee("jump_step")),
@@ -192,8 +195,9 @@ def _calibrated(layout: str):
 def _step_cached() -> bool:
     """Whether numba's cache holds the online step and every stage and kernel it calls through pointers
     (dynamics.stage_call), fresh, for the body kernel's type (from numba's own cache index: dispatchers
-    offer no public question for it; any doubt answers False). Then every other unit is in the cache too
-    (these link them), and nothing needs compiling."""
+    offer no public question for it; any doubt answers False). What only the calibration needs (the body
+    kernel's constructor, placements, Orientation.measured) is not asked: were it alone missing, the check's
+    calibration would compile it, without progress shown."""
     try:
         kernel = online_state.kernel_type()
         wanted = [(K.step, (kernel, _P, _TRK, _F8))] + [
@@ -301,7 +305,7 @@ class WarmUp:
         self.cached = not online or _step_cached()
         self.folder, self.helper = helper if helper is not None else (None, None)
         if self.cached or jobs < 2:
-            self.cancel()       # a second process started already (see begin) has nothing to do
+            self.cancel()       # a second process started already (see begin): nothing to do, or one core
             self.folder = self.helper = None
         if not self.cached and self.folder is None:
             self.folder = Path(tempfile.mkdtemp(prefix="physkel-warm-"))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import signal
 import threading
 import time
@@ -51,6 +52,9 @@ def serve(config: dict, helper=None) -> int:
                                            "during": "start-up"})
                 for handler in logging.getLogger().handlers:
                     handler.flush()
+                if helper is not None:      # it would stop by itself after its unit: not seconds later
+                    helper[1].kill()
+                    shutil.rmtree(helper[0], ignore_errors=True)
                 os._exit(0)
             started[0].stop_event.set()
 
@@ -121,10 +125,10 @@ class Daemon:
         warming = warm.begin(helper=helper)
         try:
             self.source = open_source(config["sensor"]["source"])
+            self.pipeline = Pipeline(online_settings(config), self.source.layout, self.sensor)
         except BaseException:
             warming.cancel()
             raise
-        self.pipeline = Pipeline(online_settings(config), self.source.layout, self.sensor)
         took = warming.finish(KernelProgress(log), layout=self.source.layout, library=False)
         log.info("kernels ready", extra={"event": "kernels_ready", "seconds": round(took, 2),
                                          "note": "loaded from the cache" if warming.cached else "compiled (first run)"})

@@ -256,3 +256,35 @@ def test_sideways_spikes_on_the_hand_tips_and_thumbs_of_a_far_noisy_body_are_cau
     # of their frames (main 0.18 %)
     assert np.mean(found) >= 0.68, np.mean(found)
     assert calm <= 0.01, calm
+
+
+def test_a_spike_on_an_unjudged_first_frame_does_not_lead_the_calibration_offset():
+    """A hand tip or thumb spiking on the 4th or 5th frame of a person who just stepped in (frames the
+    calibration does not judge yet): the frames after it are judged against the median of the offsets
+    before them, so their true offsets are not put back onto the spiked one (a running average weighing the
+    spike at 0.7 rejected frames 6-8 and published them about 10 cm off)."""
+    if not CLIP_01_01.exists():
+        pytest.skip(f"{CLIP_01_01} not present")
+    rec = read_recording(CLIP_01_01)
+    truth = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
+    truth += np.array([0.0, 0.0, 3.0]) - np.nanmean(truth[:, KINECT_V2.root], axis=0)
+    rng = np.random.default_rng(11)
+    wrong, worst, n = 0, 0.0, 0
+    for i, start in enumerate(range(0, len(truth) - 30, 30)):
+        P = truth[start:start + 20] + rng.normal(0.0, 0.004, (20,) + truth.shape[1:])
+        k, at = TIPS[i % len(TIPS)], 3 + i % 2
+        d = rng.normal(size=3)
+        P[at, k] += 0.15 * d / np.linalg.norm(d)
+        frames = [Frame(rec.frames[start + f].t, (Body(1, P[f], rec.frames[start].bodies[0].state),))
+                  for f in range(20)]
+        out = Pipeline(OnlineSettings(), rec.layout).run(Recording(rec.layout, "entry", frames, sensor=rec.sensor))
+        for f in range(at + 1, 12):
+            b = out[f].bodies[0]
+            wrong += b.state[k] == REPAIRED
+            worst = max(worst, float(np.linalg.norm(b.joints[k] - truth[start + f, k])))
+        n += 1
+    assert n >= 20
+    # measured: 0 of the 22 takes' later frames repaired, the worst 12.7 mm from the truth (the running
+    # average: 52 repaired)
+    assert wrong <= 1, wrong
+    assert worst < 0.05, worst

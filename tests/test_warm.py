@@ -2,7 +2,10 @@
 a real recording goes through the pipeline without numba compiling anything; the progress display: a
 live line on a terminal, a line per compiled group otherwise."""
 import io
+import os
 from pathlib import Path
+
+import pytest
 
 from numba.core import event
 
@@ -121,6 +124,8 @@ def test_a_second_process_started_early_is_stopped_or_exits_when_the_kernels_are
     from physkel.dynamics import warm
     from physkel.service.cli import _warm_helper
 
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("one core: serve starts no second process")
     warm_up(library=False, jobs=1)       # everything in the cache
     folder, proc = _warm_helper()
     warming = warm.begin(jobs=2, helper=(folder, proc))
