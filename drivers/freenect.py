@@ -29,6 +29,9 @@ from numba import njit
 
 from physkel.drivers import DriverError
 from physkel.drivers.usb import LEDS, MAX_TILT, MotorState
+from physkel.dynamics.numba_cache import configure
+
+configure()
 
 ENV_LIB = "PHYSKEL_FREENECT_LIB"
 SONAME = "libfreenect.so.0.5"

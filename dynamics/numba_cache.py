@@ -1,5 +1,14 @@
 """Where numba keeps compiled kernels: beside the source when that is writable, else a per-user cache
-directory, else a private temp directory, so that importing never fails on a read-only install."""
+directory, else a private temp directory, so that importing never fails on a read-only install; in a
+folder named for the kernels' sources, so that code compiled from other sources is never loaded.
+
+numba stamps a cached function with its own module's source only, while a kernel holds the code of the
+helpers it links from other modules too: after an edit or an upgrade that changed a helper's module and
+not its caller's, the cached caller would go on running the old helper. The folder's name is a hash of
+every module of dynamics/ and drivers/ (where the kernels and their helpers live), so any change of them
+starts a fresh cache."""
+import functools
+import hashlib
 import os
 import tempfile
 from pathlib import Path
@@ -32,18 +41,27 @@ def _writable(path: Path) -> bool:
         return False
 
 
+def source_stamp() -> str:
+    """A short hash of every module of dynamics/ and drivers/, by path and content (a millisecond)."""
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for folder in ("dynamics", "drivers"):
+        for path in sorted((root / folder).rglob("*.py")):
+            digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+@functools.cache
 def configure() -> str:
-    """Pick the cache directory once (NUMBA_CACHE_DIR wins if set and writable) and return it."""
-    preferred = numba.config.CACHE_DIR
-    if preferred and _writable(Path(preferred)):
-        return preferred
-    in_tree = Path(__file__).resolve().parent / "__pycache__"
-    if not preferred and _writable(in_tree):
-        return str(in_tree)
+    """Pick the cache directory once (NUMBA_CACHE_DIR wins if set and writable), set it as numba's, and
+    return it: the first writable of those bases with the sources' stamp below it."""
+    stamp = f"physkel-{source_stamp()}"
+    bases = [Path(numba.config.CACHE_DIR)] if numba.config.CACHE_DIR else []
+    bases.append(Path(__file__).resolve().parent / "__pycache__")
     xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    for candidate in (Path(xdg) / "physkel" / "numba",
-                      Path(tempfile.gettempdir()) / f"physkel-numba-{os.getuid()}"):
-        if _writable(candidate):
-            numba.config.CACHE_DIR = str(candidate)
-            return str(candidate)
+    bases += [Path(xdg) / "physkel" / "numba", Path(tempfile.gettempdir()) / f"physkel-numba-{os.getuid()}"]
+    for base in bases:
+        if _writable(base / stamp):
+            numba.config.CACHE_DIR = str(base / stamp)
+            return numba.config.CACHE_DIR
     raise RuntimeError("no writable directory for numba's cache: set NUMBA_CACHE_DIR")

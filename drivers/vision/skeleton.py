@@ -34,6 +34,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from physkel.dynamics.numba_cache import configure
+
+configure()
+
 N_LANDMARKS = 33       # BlazePose GHUM topology
 # BlazePose landmark indices used here
 NOSE, L_EAR, R_EAR, MOUTH_L, MOUTH_R = 0, 7, 8, 9, 10
