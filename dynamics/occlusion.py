@@ -6,11 +6,13 @@ moves with the shoulder or hip, rigidly), or pulled into the torso (its bones sh
 torque detector sees: a frozen limb moves smoothly with its carrier, a collapse is over in a few frames and
 then still. So each limb (an arm below its shoulder, a leg below its hip; the carrier is that joint) is
 judged on its own evidence, one frame at a time, causally:
-- frozen: every joint of the limb keeps its offset from the carrier to within FREEZE_MAX and a quarter of
-  the limb's own noise level (the running mean size of the offsets' second differences, which jitter
-  always has) for FREEZE_FRAMES frames in a row, after the limb was moving and while the carrier moves.
-  Zero relative motion is what a held measurement looks like; a real limb, even one held still, jitters
-  (a frozen limb's first frames are still right as held, so waiting for them costs little);
+- frozen: every joint of the limb keeps its offset from the carrier, or its own position in the sensor's
+  space, to within FREEZE_MAX and a quarter of the limb's own noise level (the running mean size of the
+  offsets' second differences, which jitter always has) for FREEZE_FRAMES frames in a row, after the limb
+  was moving and while the carrier moves. Zero motion is what a held measurement looks like, whether the
+  tracker holds the limb's last pose on the body (as the sweep's freeze does) or its last positions in
+  camera space while the body moves on; a real limb, even one held still, jitters (a frozen limb's first
+  frames are still right as held, so waiting for them costs little);
 - shrunk: the limb's bones below its first joint (forearm and hand; shin and foot) measure shorter than
   their recent lengths by one share, every bone's evidence combined (each bone's share against its own
   running mean, weighted by its inverse running variance, so that a noisy hand bone does not drown the
@@ -279,27 +281,33 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
             was[i] = False
             continue
         # relative motion: the offsets' first and second differences, mean over the limb's joints
+        # (and `held`: the joints' own displacement, for a limb held where it was in the sensor's space)
         disp = 0.0
         rough = 0.0
+        held = 0.0
         for m in range(n):
             k = limb_joint[i, m]
             d1 = 0.0
             d2 = 0.0
+            da = 0.0
             for j in range(3):
                 x = P[k, j] - P[c, j]
                 d1 += (x - prev[i, m, j]) ** 2
                 d2 += (x - 2.0 * prev[i, m, j] + prev2[i, m, j]) ** 2
+                da += (x - prev[i, m, j] + P[c, j] - cprev[i, j]) ** 2
             disp += np.sqrt(d1)
             rough += np.sqrt(d2)
+            held += np.sqrt(da)
         disp /= n
         rough /= n
+        held /= n
         cmove = 0.0
         for j in range(3):
             cmove += (P[c, j] - cprev[i, j]) ** 2
         cmove = np.sqrt(cmove)
         if all_inferred:
             bar *= INFERRED_EASE
-        frozen = nprev[i] >= 2 and disp < min(FREEZE_MAX, FREEZE_SHARE * noise[i])
+        frozen = nprev[i] >= 2 and min(disp, held) < min(FREEZE_MAX, FREEZE_SHARE * noise[i])
         if not frozen:
             frozen_n[i] = 0
         elif frozen_n[i] > 0 or (speed[i] > MOVING and cmove > CARRIER_MOVING):
@@ -419,7 +427,7 @@ def _offset_stats(off: np.ndarray, other: np.ndarray, t: np.ndarray, mean_time: 
 
 
 def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarray, ok: np.ndarray,
-                    inferred: np.ndarray, horizon: float = 2.5, revert: float = 0.5, carry: float = 0.1,
+                    inferred: np.ndarray, horizon: float = 2.5, revert: float = 0.25, carry: float = 0.1,
                     mean_time: float = 0.5) -> np.ndarray:
     """Offline: the occluded limbs of a whole track (positions P (T, J, 3), usable ok, inferred by the
     sensor, times t) found by the online evidence run over it (limb_step, causal), and each occluded run

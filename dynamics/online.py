@@ -60,7 +60,9 @@ class OnlineSettings:
     jump_floor: float = 0.03      # m: ... and by at least this much (dynamics.jumps)
     jump_frames: int = 3          # a jump is repaired for at most this many frames in a row
     occlusion_horizon: float = 2.5  # s: longest prediction of an occluded limb (dynamics.occlusion)
-    occlusion_revert: float = 0.5   # s: a hidden limb's predicted pose returns to its recent mean this fast
+    occlusion_revert: float = 0.25  # s: a hidden limb's last seen pose hands over to its recent mean and the
+                                    # other limb's regression this fast (dynamics.occlusion: the time a limb's pose
+                                    # stays like the last one seen; 0.5 before branch occl4)
     occlusion_carry: float = 0.1    # s: its last velocity carries it on for about this long
     occlusion_mean: float = 0.5     # s: the recent mean pose it returns to forgets over this
     forget: float = 2.0           # s: a body unseen this long is forgotten

@@ -2,7 +2,8 @@
 collapsed into the torso or drifting toward it, injected as benchmarks/corrupt.py does, is detected and
 predicted closer to what the sensor really saw than holding it (the raw frozen arm) or letting it
 collapse or drift; a recording without occlusions is left alone; a freeze's release is immediate. On a
-shared walk (CMU 01_01): a frozen leg or arm flagged within three frames and predicted, a drift toward
+shared walk (CMU 01_01): a frozen leg or arm flagged within three frames and predicted (frozen on its
+carrier, or held in camera space while the body walks on), a drift toward
 the other leg left as measured (it is not detectable: docs/accuracy.md), a collapse in the first frames
 of a body that enters mid-recording caught at once, and no flag on the clean walk."""
 from pathlib import Path
@@ -154,12 +155,15 @@ def walk():
 
 
 def _walk_inject(P, mode, start, limb, other, carrier, length=WALK_LENGTH):
-    """benchmarks/corrupt.py's occlusions: frozen on the carrier, drifting 25 % of the way toward the same
+    """benchmarks/corrupt.py's occlusions: frozen on the carrier (or held in camera space), drifting 25 % of the way toward the same
     joints of the other limb (6-frame smoothstep onset), or collapsing 70 % of the way to `carrier`."""
     Q = P.copy()
     span = slice(start, start + length)
     if mode == "freeze":
         Q[span, limb] = Q[span, carrier, None] + (P[start - 1, limb] - P[start - 1, carrier])
+        return Q
+    if mode == "hold":      # held where it was last seen in the sensor's space, while the body walks on
+        Q[span, limb] = P[start - 1, limb]
         return Q
     if mode == "drift-limb":
         x = np.minimum(1.0, np.arange(1, length + 1) / DRIFT_ONSET)
@@ -206,13 +210,29 @@ def _walk_errors(walk, mode, limb, other, carrier, method):
 def test_walk_frozen_limb_flagged_within_three_frames_and_predicted(walk, method, limb):
     """A leg or an arm frozen on its hip or shoulder for 1 s while the body walks: taken for frozen on the
     freeze's third frame (FREEZE_FRAMES; its first frames are still right as held) and predicted well
-    within the frozen limb's error. Measured: online leg 87 vs 156 mm raw, arm 73 vs 149 mm; offline 77
-    and 74 mm; every event flagged from its 3rd frame."""
+    within the frozen limb's error. Measured: online leg 68 vs 156 mm raw, arm 62 vs 149 mm; offline 61
+    and 68 mm; every event flagged from its 3rd frame (before branch occl4, whose prediction hands over
+    from the last seen pose twice as fast: online 87 and 73 mm, offline 77 and 74)."""
     js, other, carrier = (LEG_R, LEG_L, HIP_R) if limb == "leg" else (ARM_L, ARM_R, SHOULDER_L)
     raw, out, first, share = _walk_errors(walk, "freeze", js, other, carrier, method)
     assert ((first >= 0) & (first <= FREEZE_FRAMES - 1)).all(), first
     assert share.min() > 0.9, share
-    assert out < 0.65 * raw, f"{method} {limb}: frozen {out:.0f} mm vs raw {raw:.0f} mm"
+    assert out < 0.5 * raw, f"{method} {limb}: frozen {out:.0f} mm vs raw {raw:.0f} mm"
+
+
+@pytest.mark.parametrize("method", ["online", "offline"])
+@pytest.mark.parametrize("limb", ["leg", "arm"])
+def test_walk_limb_held_in_camera_space_flagged_and_predicted(walk, method, limb):
+    """A tracker that loses a limb may hold its last positions in its own (camera) space while the body
+    walks on, rather than on the body as the sweep's freeze does: the same evidence (zero motion, here of
+    the joints themselves, while the carrier moves), so flagged on the hold's third frame and predicted
+    on the body. Measured: online leg 101 mm vs 443 mm raw, arm 99 vs 436 mm (flagged from the 3rd or 5th
+    frame: the jump test puts a joint back on the hold's first frames); offline 82 and 66 mm."""
+    js, other, carrier = (LEG_R, LEG_L, HIP_R) if limb == "leg" else (ARM_L, ARM_R, SHOULDER_L)
+    raw, out, first, share = _walk_errors(walk, "hold", js, other, carrier, method)
+    assert ((first >= 0) & (first <= FREEZE_FRAMES + 1)).all(), first
+    assert share.min() > 0.85, share
+    assert out < 0.3 * raw, f"{method} {limb}: held {out:.0f} mm vs raw {raw:.0f} mm"
 
 
 @pytest.mark.parametrize("method", ["online", "offline"])
