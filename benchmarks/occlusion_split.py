@@ -64,13 +64,13 @@ def predict_only(case, settings, events):
     z3 = lambda: np.zeros((L, oc.LIMB_JOINTS, 3))  # noqa: E731
     st = dict(prev=z3(), prev2=z3(), nprev=np.zeros(L, np.int64), cprev=np.zeros((L, 3)),
               frozen_n=np.zeros(L, np.int64), shrunk_n=np.zeros(L, np.int64), noise=np.zeros(L), speed=np.zeros(L),
-              sh_mean=np.zeros((L, 3)), sh_var=np.zeros((L, 3)), sh_w=np.zeros(L), on=np.zeros(L, np.bool_),
-              kind=np.zeros(L, np.int64), t0=np.zeros(L), latched=np.zeros(L, np.bool_),
+              sh_mean=np.zeros((L, 3)), sh_var=np.zeros((L, 3)), sh_w=np.zeros(L), sh_fast=np.zeros(L),
+              sh_fast_var=np.zeros(L), on=np.zeros(L, np.bool_), kind=np.zeros(L, np.int64), t0=np.zeros(L), latched=np.zeros(L, np.bool_),
               quiet=np.zeros(L, np.int64), was=np.zeros(L, np.bool_), mean=z3(), vel=z3(), last=z3(),
               tlast=np.zeros(L), seen=np.zeros(L, np.bool_), cov=z3(), var_o=z3(), var_s=z3(), mean_o=z3())
     order = ("prev", "prev2", "nprev", "cprev", "frozen_n", "shrunk_n", "noise", "speed", "sh_mean", "sh_var", "sh_w",
-             "on", "kind", "t0", "latched", "quiet", "was", "mean", "vel", "last", "tlast", "seen", "cov", "var_o",
-             "var_s", "mean_o")
+             "sh_fast", "sh_fast_var", "on", "kind", "t0", "latched", "quiet", "was", "mean", "vel", "last", "tlast",
+             "seen", "cov", "var_o", "var_s", "mean_o")
     occl, quiet = np.zeros(J, np.uint8), np.zeros(J, np.bool_)
     parents = np.array(KINECT_V2.parents, np.int64)
     lengths = oc.offset_lengths(np.asarray(KINECT_V2_offsets(P_all, case.mix.first)))

@@ -92,6 +92,7 @@ SHRINK_FULL = 0.5       # ... and one this large nothing of it: the prediction i
 SHRINK_FRAMES = 2       # frames in a row a limb must stay shrunk (one frame of it is a glitch: point repair's)
 SHRINK_KNOWN = 0.2      # the shrink is judged once its running moments hold this weight (0.45 s of frames)
 SHRINK_TIME = 2.0       # s: the shrink's running mean and deviation forget over this
+PERSIST_TIME = 0.2      # s: the shrink's short running mean (a shortening that lasts: bones do not shorten)
 LENGTH_FLOOR = 0.01     # m: a bone's length is never taken as known better than this (two joints' jitter)
 INFERRED_EASE = 0.75    # the onset bar times this when the sensor calls every joint of the limb inferred
 QUIET_FRAMES = 3        # frames after a release in which the limb's snap back is not held against
@@ -214,8 +215,8 @@ def _partner_term(dy, cov, var_o, var_s):
 @njit(cache=True)
 def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, published, t, dt, horizon, revert,
               carry_time, mean_time, prev, prev2, nprev, cprev, frozen_n, shrunk_n, noise, speed, sh_mean, sh_var,
-              sh_w, on, kind, t0, latched, quiet, was, mean, vel, last, tlast, seen, cov, var_o, var_s, mean_o, occl,
-              occl_quiet):
+              sh_w, sh_fast, sh_fast_var, on, kind, t0, latched, quiet, was, mean, vel, last, tlast, seen, cov, var_o,
+              var_s, mean_o, occl, occl_quiet):
     """One frame of every limb (input positions P, usable ok, inferred by the sensor, time t, dt since the
     last frame; `published` still holds the last frame's published joints): the trusted limb's running
     offsets from its carrier learnt from what was published last frame (spikes there already repaired),
@@ -228,6 +229,7 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
         occl_quiet[k] = False
     w_noise = 1.0 - np.exp(-dt / NOISE_TIME) if dt > 0 else 0.0
     w_shrink = 1.0 - np.exp(-dt / SHRINK_TIME) if dt > 0 else 0.0
+    w_fast = 1.0 - np.exp(-dt / PERSIST_TIME) if dt > 0 else 1.0
     for i in range(carrier.shape[0]):
         c = carrier[i]
         n = 0
@@ -279,7 +281,12 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
             on[i] = False
             latched[i] = False
             was[i] = False
+            sh_fast[i] = 0.0
             continue
+        # the shrink's short running mean, against its own running spread (learnt on trusted frames): a
+        # shortening that lasts is evidence even where one frame of it is within the noise
+        sh_fast[i] += w_fast * (shrink - sh_fast[i])
+        fast_bar = max(SHRINK_MIN, SHRINK_SPREAD * np.sqrt(sh_fast_var[i] / sh_w[i])) if sh_w[i] > 0 else 1.0
         # relative motion: the offsets' first and second differences, mean over the limb's joints
         # (and `held`: the joints' own displacement, for a limb held where it was in the sensor's space)
         disp = 0.0
@@ -307,6 +314,7 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
         cmove = np.sqrt(cmove)
         if all_inferred:
             bar *= INFERRED_EASE
+            fast_bar *= INFERRED_EASE
         frozen = nprev[i] >= 2 and min(disp, held) < min(FREEZE_MAX, FREEZE_SHARE * noise[i])
         if not frozen:
             frozen_n[i] = 0
@@ -315,7 +323,8 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
         # until the limb's own spread is known (SHRINK_KNOWN), a shrink beyond SHRINK_ALONE counts where pushing
         # the limb back out explains its first bone (a body that just entered is protected from its first frames)
         known = sh_w[i] >= SHRINK_KNOWN
-        shrunk = nprev[i] >= 2 and shrink > bar and (known or shrink > SHRINK_ALONE)
+        lasting = known and sh_fast[i] > fast_bar and shrink > SHRINK_MIN
+        shrunk = nprev[i] >= 2 and (shrink > bar or lasting) and (known or shrink > SHRINK_ALONE)
         first = 0.0                 # the first bone's recent length, where it is needed
         if (shrunk or on[i]) and sh_w[i] > 0:
             k = limb_joint[i, 0]
@@ -328,7 +337,8 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
             shrunk = False
         shrunk_n[i] = shrunk_n[i] + 1 if shrunk else 0
         if on[i]:
-            still = frozen if kind[i] == 1 else shrink > SHRINK_RELEASE * bar
+            still = frozen if kind[i] == 1 else (shrink > SHRINK_RELEASE * bar or (
+                sh_fast[i] > SHRINK_RELEASE * fast_bar and shrink > SHRINK_RELEASE * SHRINK_MIN))
             if not still or t - t0[i] > horizon:
                 latched[i] = still
                 on[i] = False
@@ -361,6 +371,8 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
                     x = mu + np.sqrt(edge2) if x > mu else mu - np.sqrt(edge2)
                 sh_mean[i, m] += w_shrink * (x - sh_mean[i, m])
                 sh_var[i, m] += w_shrink * (x * x - sh_var[i, m])
+            edge2 = SHRINK_MIN ** 2 if sh_w[i] < SHRINK_KNOWN else SHRINK_LEARN ** 2 * sh_fast_var[i] / sh_w[i]
+            sh_fast_var[i] += w_shrink * (min(sh_fast[i] ** 2, edge2) - sh_fast_var[i])
             sh_w[i] += w_shrink * (1.0 - sh_w[i])
         for m in range(n):
             k = limb_joint[i, m]
@@ -442,7 +454,7 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
     prev, prev2, cprev, mean, vel, last = z3(), z3(), np.zeros((L, 3)), z3(), z3(), z3()
     cov, var_o, var_s, mean_o = z3(), z3(), z3(), z3()
     nprev, frozen_n, shrunk_n, kind, quiet = (np.zeros(L, np.int64) for _ in range(5))
-    noise, speed, sh_w, t0, tlast = zl(), zl(), zl(), zl(), zl()
+    noise, speed, sh_w, sh_fast, sh_fast_var, t0, tlast = zl(), zl(), zl(), zl(), zl(), zl(), zl()
     sh_mean, sh_var = np.zeros((L, LIMB_JOINTS)), np.zeros((L, LIMB_JOINTS))
     on, latched, was, seen = (np.zeros(L, np.bool_) for _ in range(4))
     occl, occl_quiet = np.zeros(J, np.uint8), np.zeros(J, np.bool_)
@@ -456,7 +468,8 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
         frame = Pn[n].copy()
         limb_step(carrier, limb_joint, parents, lengths, frame, ok[n], inferred[n],
                   Pn[n - 1] if n > 0 else Pn[0], t[n], dt, horizon, revert, carry, mean_time, prev, prev2, nprev,
-                  cprev, frozen_n, shrunk_n, noise, speed, sh_mean, sh_var, sh_w, on, kind, t0, latched, quiet, was,
+                  cprev, frozen_n, shrunk_n, noise, speed, sh_mean, sh_var, sh_w, sh_fast, sh_fast_var, on, kind, t0,
+                  latched, quiet, was,
                   mean, vel, last, tlast, seen, cov, var_o, var_s, mean_o, occl, occl_quiet)
         hidden[n] = np.where(on, kind, 0)
     filled = np.zeros((T, J), np.bool_)

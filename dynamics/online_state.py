@@ -150,6 +150,8 @@ FIELDS = (
     Field("occ_sh_mean", (4, 3), F8, STATE, "running mean share each limb bone measures short (from zero)"),
     Field("occ_sh_var", (4, 3), F8, STATE, "running mean of its square (from zero)"),
     Field("occ_sh_w", (4,), F8, STATE, "the weight those running means hold (their correction for a start at zero)"),
+    Field("occ_sh_fast", (4,), F8, STATE, "short running mean of each limb's combined shrink"),
+    Field("occ_sh_fast_var", (4,), F8, STATE, "running mean of its square on trusted frames (from zero)"),
     Field("occ_on", (4,), B1, STATE, "the limb is occluded"),
     Field("occ_kind", (4,), I8, STATE, "1: frozen, 2: shrunk"),
     Field("occ_t0", (4,), F8, STATE, "when its occlusion began"),

@@ -262,9 +262,9 @@ def occlusion(s, t):
     call(limb_step, s, (s.limb_carrier, s.limb_joint, s.lparent, s.bone_length, s.P, s.ok, s.inferred, s.joints_out,
                         t, dt, cfg[C_OCC_HORIZON], cfg[C_OCC_REVERT], cfg[C_OCC_CARRY], cfg[C_OCC_MEAN], s.occ_prev,
                         s.occ_prev2, s.occ_nprev, s.occ_cprev, s.occ_frozen_n, s.occ_shrunk_n, s.occ_noise, s.occ_speed,
-                        s.occ_sh_mean, s.occ_sh_var, s.occ_sh_w, s.occ_on, s.occ_kind, s.occ_t0, s.occ_latched,
-                        s.occ_quiet_n, s.occ_was, s.occ_mean, s.occ_vel, s.occ_last, s.occ_tlast, s.occ_seen, s.occ_cov,
-                        s.occ_var_o, s.occ_var_s, s.occ_mean_o, s.occl, s.occl_quiet))
+                        s.occ_sh_mean, s.occ_sh_var, s.occ_sh_w, s.occ_sh_fast, s.occ_sh_fast_var, s.occ_on, s.occ_kind,
+                        s.occ_t0, s.occ_latched, s.occ_quiet_n, s.occ_was, s.occ_mean, s.occ_vel, s.occ_last, s.occ_tlast,
+                        s.occ_seen, s.occ_cov, s.occ_var_o, s.occ_var_s, s.occ_mean_o, s.occl, s.occl_quiet))
     tprev[0] = t
 
 

@@ -62,7 +62,8 @@ KERNELS = {
     "limb_step": ("occlusion", (
         "limb_carrier", "limb_joint", "lparent", "bone_length", "P", "ok", "inferred", "joints_out", _F8, _F8, _F8,
         _F8, _F8, _F8, "occ_prev", "occ_prev2", "occ_nprev", "occ_cprev", "occ_frozen_n", "occ_shrunk_n",
-        "occ_noise", "occ_speed", "occ_sh_mean", "occ_sh_var", "occ_sh_w", "occ_on", "occ_kind", "occ_t0",
+        "occ_noise", "occ_speed", "occ_sh_mean", "occ_sh_var", "occ_sh_w", "occ_sh_fast", "occ_sh_fast_var",
+        "occ_on", "occ_kind", "occ_t0",
         "occ_latched", "occ_quiet_n", "occ_was", "occ_mean", "occ_vel", "occ_last", "occ_tlast", "occ_seen",
         "occ_cov", "occ_var_o", "occ_var_s", "occ_mean_o", "occl", "occl_quiet"), types.none),
     # q0 (q_out[:7]), q_prev (a row of hist_q) and q are of q_m's type, dirs P's, use_dir no_use's
