@@ -284,8 +284,9 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
             sh_fast[i] = 0.0
             continue
         # the shrink's short running mean, against its own running spread (learnt on trusted frames): a
-        # shortening that lasts is evidence even where one frame of it is within the noise
-        sh_fast[i] += w_fast * (shrink - sh_fast[i])
+        # shortening that lasts is evidence even where one frame of it is within the noise (each frame
+        # counted up to the one-frame bar: a single glitch is the point repair's, not a lasting shrink)
+        sh_fast[i] += w_fast * (min(shrink, bar) - sh_fast[i])
         fast_bar = max(SHRINK_MIN, SHRINK_SPREAD * np.sqrt(sh_fast_var[i] / sh_w[i])) if sh_w[i] > 0 else 1.0
         # relative motion: the offsets' first and second differences, mean over the limb's joints
         # (and `held`: the joints' own displacement, for a limb held where it was in the sensor's space)
