@@ -17,9 +17,12 @@ judged on its own evidence, one frame at a time, causally:
   their recent lengths by one share, every bone's evidence combined (each bone's share against its own
   running mean, weighted by its inverse running variance, so that a noisy hand bone does not drown the
   forearm), by more than max(SHRINK_MIN, SHRINK_SPREAD standard deviations of that combination) for
-  SHRINK_FRAMES frames in a row; a shrink below SHRINK_ALONE counts only where pushing the limb back
-  out (below) explains its first bone too. The running moments learn from trusted frames, winsorised at
-  SHRINK_LEARN standard deviations, so that a slow drift below the bar cannot teach the limb that it is
+  SHRINK_FRAMES frames in a row, or lastingly: its short running mean (PERSIST_TIME, each frame counted
+  up to the one-frame bar) beyond max(SHRINK_MIN, SHRINK_SPREAD of that mean's own running standard
+  deviations) with the frame itself beyond SHRINK_MIN (bones do not shorten, and their noise does not
+  last, so a shortening within one frame's noise that lasts is evidence too); a shrink below
+  SHRINK_ALONE counts only where pushing the limb back out (below) explains its first bone too. The
+  running moments learn from trusted frames, winsorised at SHRINK_LEARN standard deviations, so that a slow drift below the bar cannot teach the limb that it is
   that short. Until those moments hold SHRINK_KNOWN of weight (0.45 s), a body that just entered is
   judged from its first trusted frame on (each bone's length known to LENGTH_FLOOR at best), and a
   shrink counts only beyond SHRINK_ALONE and where the push-out explains the first bone (a collapse in a
