@@ -3,9 +3,10 @@ collapsed into the torso or drifting toward it, injected as benchmarks/corrupt.p
 predicted closer to what the sensor really saw than holding it (the raw frozen arm) or letting it
 collapse or drift; a recording without occlusions is left alone; a freeze's release is immediate. On a
 shared walk (CMU 01_01): a frozen leg or arm flagged within three frames and predicted (frozen on its
-carrier, or held in camera space while the body walks on), a drift toward
-the other leg left as measured (it is not detectable: docs/accuracy.md), a collapse in the first frames
-of a body that enters mid-recording caught at once, and no flag on the clean walk."""
+carrier, or held in camera space while the body walks on), a drift toward the other leg left as
+measured (it is not detectable: docs/accuracy.md), a 15 % drift of an arm toward the torso caught as a
+shrink that lasts, a collapse in the first frames of a body that enters mid-recording caught at once,
+and no flag on the clean walk."""
 from pathlib import Path
 
 import numpy as np
@@ -245,6 +246,31 @@ def test_walk_drift_toward_the_other_limb_is_left_as_measured(walk, method):
     raw, out, first, share = _walk_errors(walk, "drift-limb", LEG_R, LEG_L, HIP_R, method)
     assert (first == -1).all(), first
     assert out < raw + 2.0, f"{method}: drifting leg {out:.0f} mm vs raw {raw:.0f} mm"
+
+
+@pytest.mark.parametrize("method", ["online", "offline"])
+def test_walk_small_drift_toward_the_torso_is_caught_by_lasting(walk, method):
+    """An arm sliding 15 % of the way to SpineMid (6-frame smooth onset) for 1 s at four places of the
+    walk: within one frame's bar (max(10 %, 4 sigma) of the combined shrink), but a shortening that lasts
+    (the shrink's short running mean against its own spread): flagged by the 12th frame of each, pushed
+    back out. Measured: online 19 mm against 52 mm raw, offline 16, flagged from its 11th frame (main:
+    never flagged, 52 mm)."""
+    rec, P = walk
+    spine_mid = KINECT_V2.index("SpineMid")
+    raw = out = 0.0
+    for start in WALK_STARTS:
+        Q = P.copy()
+        span = slice(start, start + WALK_LENGTH)
+        x = np.minimum(1.0, np.arange(1, WALK_LENGTH + 1) / DRIFT_ONSET)
+        w = 0.15 * x * x * (3.0 - 2.0 * x)
+        Q[span, ARM_L] = (1 - w[:, None, None]) * P[span][:, ARM_L] + w[:, None, None] * P[span, spine_mid, None]
+        J, C = _walk_run(rec, Q, method)
+        scored = ARM_L[:3]
+        hit = ((C[span][:, scored] & CAUSE_OCCLUDED) > 0).any(axis=1)
+        assert hit[:12].any(), f"{method}: drift at frame {start} not flagged by its 12th frame"
+        raw += np.linalg.norm(Q[span][:, scored] - P[span][:, scored], axis=-1).mean() * 1000 / len(WALK_STARTS)
+        out += np.linalg.norm(J[span][:, scored] - P[span][:, scored], axis=-1).mean() * 1000 / len(WALK_STARTS)
+    assert out < 0.6 * raw, f"{method}: drifting arm {out:.0f} mm vs raw {raw:.0f} mm"
 
 
 @pytest.mark.parametrize("method", ["online", "offline"])
