@@ -65,7 +65,8 @@ def predict_only(case, settings, events):
     st = dict(prev=z3(), prev2=z3(), nprev=np.zeros(L, np.int64), cprev=np.zeros((L, 3)),
               frozen_n=np.zeros(L, np.int64), shrunk_n=np.zeros(L, np.int64), noise=np.zeros(L), speed=np.zeros(L),
               sh_mean=np.zeros((L, 3)), sh_var=np.zeros((L, 3)), sh_w=np.zeros(L), sh_fast=np.zeros(L),
-              sh_fast_var=np.zeros(L), on=np.zeros(L, np.bool_), kind=np.zeros(L, np.int64), t0=np.zeros(L), latched=np.zeros(L, np.bool_),
+              sh_fast_var=np.zeros(L), on=np.zeros(L, np.bool_), kind=np.zeros(L, np.int64), t0=np.zeros(L),
+              latched=np.zeros(L, np.bool_),
               quiet=np.zeros(L, np.int64), was=np.zeros(L, np.bool_), mean=z3(), vel=z3(), last=z3(),
               tlast=np.zeros(L), seen=np.zeros(L, np.bool_), cov=z3(), var_o=z3(), var_s=z3(), mean_o=z3())
     order = ("prev", "prev2", "nprev", "cprev", "frozen_n", "shrunk_n", "noise", "speed", "sh_mean", "sh_var", "sh_w",
@@ -73,42 +74,40 @@ def predict_only(case, settings, events):
              "seen", "cov", "var_o", "var_s", "mean_o")
     occl, quiet = np.zeros(J, np.uint8), np.zeros(J, np.bool_)
     parents = np.array(KINECT_V2.parents, np.int64)
-    lengths = oc.offset_lengths(np.asarray(KINECT_V2_offsets(P_all, case.mix.first)))
+    lengths = oc.offset_lengths(_offsets(P_all, case.mix.first))
     ok = np.ones(J, np.bool_)
     inf = np.zeros(J, np.bool_)
     starts = {}
     for e, ev in events:
-        starts.setdefault(ev.start, []).append(e)
+        starts.setdefault(ev.start, []).append((e, ev))
     out = {}
     first = case.mix.first
     for n in range(first, T):
         dt = t[n] - t[n - 1] if n > first else 0.0
         frame = P_all[n].copy()
         oc.limb_step(CARRIER, LIMB_JOINT, parents, lengths, frame, ok, inf, P_all[n - 1] if n > first else P_all[n],
-                     t[n], dt, 2.5, settings.occlusion_revert, settings.occlusion_carry, settings.occlusion_mean,
+                     t[n], dt, settings.occlusion_horizon, settings.occlusion_revert, settings.occlusion_carry,
+                     settings.occlusion_mean,
                      *(st[k] for k in order), occl, quiet)
         st["on"][:] = False       # the clean measurement: nothing is ever occluded here
         st["latched"][:] = False
         st["was"][:] = False
-        for e in starts.get(n, ()):
-            ev = events_dict[e]
+        for e, ev in starts.get(n, ()):
             i = LIMB_OF[ev.limbs[0]]
             out[e] = _predict(case, ev, i, {k: st[k].copy() for k in ("mean", "vel", "last", "tlast", "cov", "var_o",
                                                                       "var_s", "mean_o")}, settings)
     return out
 
 
-def KINECT_V2_offsets(P, first):
-    """Bone offsets as the median measured length along x (only their norms are used)."""
+def _offsets(P, first):
+    """Bone offsets of the layout's joints with the median length measured over the body's first 8
+    frames (along x: the occlusion test uses only their norms)."""
     parents = KINECT_V2.parents
     off = np.zeros((KINECT_V2.n_joints, 3))
     for k, p in enumerate(parents):
         if p >= 0:
             off[k, 0] = np.median(np.linalg.norm(P[first:first + 8, k] - P[first:first + 8, p], axis=1))
     return off
-
-
-events_dict: dict = {}
 
 
 def _predict(case, ev, i, s, settings):
@@ -124,7 +123,8 @@ def _predict(case, ev, i, s, settings):
         pull = np.exp(-d / settings.occlusion_revert)
         carry = settings.occlusion_carry * (1 - np.exp(-d / settings.occlusion_carry))
         Pc = c.positions[n, cj]
-        x = s["mean"][i, :len(js)] + (s["last"][i, :len(js)] - s["mean"][i, :len(js)] + s["vel"][i, :len(js)] * carry) * pull
+        mu, x0, v0 = s["mean"][i, :len(js)], s["last"][i, :len(js)], s["vel"][i, :len(js)]
+        x = mu + (x0 - mu + v0 * carry) * pull
         y = c.positions[n, jo] - c.positions[n, co]
         dy = y - s["mean_o"][i, :len(js)]
         cov, vo, vs = s["cov"][i, :len(js)], s["var_o"][i, :len(js)], s["var_s"][i, :len(js)]
@@ -152,8 +152,6 @@ def study(job):
     c = case.corruption
     rows = []
     evs = [(e, ev) for e, ev in enumerate(c.events) if ev.kind == OCCLUSION]
-    events_dict.clear()
-    events_dict.update({e: ev for e, ev in evs})
     pred = predict_only(case, online, evs)
     for e, ev in evs:
         i = LIMB_OF[ev.limbs[0]]
@@ -177,11 +175,11 @@ def study(job):
         rows.append(dict(case=index, mode=ev.mode, limb=ev.limbs[0], length=len(span), flag=flag,
                          cls=cls, keep=keep, on=np.where(valid, err_on, 0.0), raw=np.where(valid, err_raw, 0.0),
                          oracle=np.where(valid, err_or, 0.0),
-                         lag=int(np.argmax(flag)) if flag.any() else -1, pred=po, first_modelled=modelled))
+                         lag=int(np.argmax(flag)) if flag.any() else -1, pred=po))
     return fname, index, rows
 
 
-def _init(seed):
+def _init():
     global TRUTHS
     TRUTHS = Truths()
 
@@ -195,9 +193,10 @@ def main():
     ap.add_argument("--jobs", type=int, default=2)
     a = ap.parse_args()
     fams = [f for f in FAMILIES if (a.family and f.name in a.family) or
-            (not a.family and half_of(f) == a.split and any(m in f.name for m in ("freeze", "collapse", "drift", "mixed")))]
+            (not a.family and half_of(f) == a.split and
+             any(m in f.name for m in ("freeze", "collapse", "drift", "mixed")))]
     jobs = [(f.name, k, a.seed) for f in fams for k in range(a.cases)]
-    with ProcessPoolExecutor(a.jobs, initializer=_init, initargs=(a.seed,)) as pool:
+    with ProcessPoolExecutor(a.jobs, initializer=_init) as pool:
         results = list(pool.map(study, jobs, chunksize=2))
     by_family: dict = {}
     for fname, index, rows in results:
@@ -219,7 +218,8 @@ def main():
                 parts.append(f"{k} {on_k / raw_tot:.3f} (raw {raw_k / raw_tot:.3f}, {nfr} fr)")
             lags = [r["lag"] for r in rs if r["lag"] >= 0]
             never = sum(r["lag"] < 0 for r in rs)
-            print(f"  {mode:12s} pooled online {on_tot / raw_tot:.3f}  oracle {or_tot / raw_tot:.3f} | " + "; ".join(parts)
+            print(f"  {mode:12s} pooled online {on_tot / raw_tot:.3f}  oracle {or_tot / raw_tot:.3f} | "
+                  + "; ".join(parts)
                   + f" | lag median {np.median(lags) if lags else -1:.0f} fr, never {never}/{len(rs)}")
             pr = [r["pred"] for r in rs if r["pred"] is not None]
             if pr:
