@@ -112,25 +112,52 @@ def solve_bone(u0, u1, u2, a10, a11, a12, b0, b1, b2, e0, e1, e2, r, cphi, sphi,
         y, x = r0 * e0 + r1 * e1 + r2 * e2, r0 * b0 + r1 * b1 + r2 * b2
         n = np.sqrt(x * x + y * y)
         return t1p, _nearest(np.arctan2(y, x), t2p), c1, s1, x / n, y / n
-    # a1 . R(a2, t2) b = r cos(t2 - phi) = c  ->  t2 = phi +- delta
+    # a1 . R(a2, t2) b = r cos(t2 - phi) = c  ->  t2 = phi +- delta; of the two, the one nearest
+    # (t1p, t2p) (the first on a tie). The one whose t2 alone is nearer is solved first: the other, whose
+    # cost is at least its own t2's, is solved only if that could still win (most frames: the two are far
+    # apart), which saves its atan2. The same choice, so the same bits, as solving both.
     cdel = min(1.0, max(-1.0, c / r))
     sdel = np.sqrt(1.0 - cdel * cdel)
     delta = np.arccos(cdel)
-    best = np.inf
-    out1, out2, oc1, os1, oc2, os2 = t1p, t2p, 1.0, 0.0, 1.0, 0.0
-    for sign in (1.0, -1.0):
-        ct, st = cphi * cdel - sign * sphi * sdel, sphi * cdel + sign * cphi * sdel
-        w0, w1, w2 = ct * b0 + st * e0, ct * b1 + st * e1, ct * b2 + st * e2
-        cw = a10 * w0 + a11 * w1 + a12 * w2
-        wp0, wp1, wp2 = w0 - cw * a10, w1 - cw * a11, w2 - cw * a12
-        x0, x1, x2 = wp1 * dp2 - wp2 * dp1, wp2 * dp0 - wp0 * dp2, wp0 * dp1 - wp1 * dp0
-        y, x = a10 * x0 + a11 * x1 + a12 * x2, wp0 * dp0 + wp1 * dp1 + wp2 * dp2
-        t1, t2 = _nearest(np.arctan2(y, x), t1p), _nearest(phi + sign * delta, t2p)
-        cost = (t1 - t1p) ** 2 + (t2 - t2p) ** 2
-        if cost < best:
-            n = np.sqrt(x * x + y * y)
-            best, out1, out2, oc1, os1, oc2, os2 = cost, t1, t2, x / n, y / n, ct, st
-    return out1, out2, oc1, os1, oc2, os2
+    tp, tm = _nearest(phi + 1.0 * delta, t2p), _nearest(phi + -1.0 * delta, t2p)
+    ep, em = (tp - t2p) ** 2, (tm - t2p) ** 2
+    if ep <= em:
+        cp, t1, xp, yp, ctp, stp = _arm(1.0, tp, ep, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel, sdel,
+                                        dp0, dp1, dp2, t1p)
+        if cp < np.inf and em >= cp:
+            n = np.sqrt(xp * xp + yp * yp)
+            return t1, tp, xp / n, yp / n, ctp, stp
+        cm, t1m, xm, ym, ctm, stm = _arm(-1.0, tm, em, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel,
+                                         sdel, dp0, dp1, dp2, t1p)
+    else:
+        cm, t1m, xm, ym, ctm, stm = _arm(-1.0, tm, em, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel,
+                                         sdel, dp0, dp1, dp2, t1p)
+        if cm < np.inf and ep > cm:
+            n = np.sqrt(xm * xm + ym * ym)
+            return t1m, tm, xm / n, ym / n, ctm, stm
+        cp, t1, xp, yp, ctp, stp = _arm(1.0, tp, ep, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel, sdel,
+                                        dp0, dp1, dp2, t1p)
+    if cm < cp or (not cp < np.inf and cm < np.inf):
+        n = np.sqrt(xm * xm + ym * ym)
+        return t1m, tm, xm / n, ym / n, ctm, stm
+    if cp < np.inf:
+        n = np.sqrt(xp * xp + yp * yp)
+        return t1, tp, xp / n, yp / n, ctp, stp
+    return t1p, t2p, 1.0, 0.0, 1.0, 0.0
+
+
+@njit(cache=True, **INLINED)
+def _arm(sign, t2, err, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel, sdel, dp0, dp1, dp2, t1p):
+    """One of solve_bone's two solutions, t2 = phi + sign delta (given, with its squared distance err from
+    the previous t2): (cost, t1, x, y, cos t2, sin t2), t1 = atan2(y, x) nearest t1p."""
+    ct, st = cphi * cdel - sign * sphi * sdel, sphi * cdel + sign * cphi * sdel
+    w0, w1, w2 = ct * b0 + st * e0, ct * b1 + st * e1, ct * b2 + st * e2
+    cw = a10 * w0 + a11 * w1 + a12 * w2
+    wp0, wp1, wp2 = w0 - cw * a10, w1 - cw * a11, w2 - cw * a12
+    x0, x1, x2 = wp1 * dp2 - wp2 * dp1, wp2 * dp0 - wp0 * dp2, wp0 * dp1 - wp1 * dp0
+    y, x = a10 * x0 + a11 * x1 + a12 * x2, wp0 * dp0 + wp1 * dp1 + wp2 * dp2
+    t1 = _nearest(np.arctan2(y, x), t1p)
+    return (t1 - t1p) ** 2 + err, t1, x, y, ct, st
 
 
 @njit(cache=True, inline="always")

@@ -313,14 +313,17 @@ def detect(s, judged):
     nbones = bone_joint.shape[0]
     root = s.pelvis[0]
     alpha = cfg[C_ALPHA]
+    # every field a loop reads is read once before it (each read of s.<field> is a reference count pair,
+    # two calls, that nothing moves out of the loop)
+    pointed, subst, jumped, occl, lengthened = s.pointed, s.subst, s.jumped, s.occl, s.lengthened
     for k in range(J):
         anom[k] = False
         cause[k] = False
         rep[k] = False
         flag[k] = False
         stretched[k] = False
-        s.pointed[k] = False
-        s.subst[k] = s.jumped[k] or s.occl[k] == OCCL_PUSHED     # measurements put back, published as such
+        pointed[k] = False
+        subst[k] = jumped[k] or occl[k] == OCCL_PUSHED     # measurements put back, published as such
     for n in range(nbones):
         k = bone_joint[n]
         m1, m2 = _bone_v(n)
@@ -373,10 +376,10 @@ def detect(s, judged):
             if abs(d) > tol:
                 cause[k] = True
                 stretched[k] = True
-                s.lengthened[k] = d > 0
-            elif not (flag[k] or anom[k] or s.jumped[k]):   # learnt from calm frames only
+                lengthened[k] = d > 0
+            elif not (flag[k] or anom[k] or jumped[k]):   # learnt from calm frames only
                 len_spread[k] += LENGTH_LEARN * (min(d * d, 9.0 * len_spread[k]) - len_spread[k])
-            if not (flag[k] or anom[k] or s.jumped[k]):
+            if not (flag[k] or anom[k] or jumped[k]):
                 len_ref[k] += LENGTH_LEARN * min(tol, max(-tol, d))
     any_flag = False
     for k in range(J):
@@ -733,7 +736,7 @@ def publish(s, trk):
     joints_out, state_out, torque_out, cause_out, norm_n = s.joints_out, s.state_out, s.torque_out, s.cause_out, \
         s.norms
     point_run, joint_body, oR, P, residual, res_have = s.point_run, s.joint_body, s.oR, s.P, s.residual, s.res_have
-    root = s.pelvis[0]
+    root, occl = s.pelvis[0], s.occl      # read once: each field read in the loop is a reference count pair
     _forward_kinematics(s)
     prev_joints = s.prev_joints
     for k in range(modelled.shape[0]):
@@ -745,7 +748,7 @@ def publish(s, trk):
             point_run[k] = 0
         if not modelled[k]:
             continue
-        if s.occl[k]:
+        if occl[k]:
             why[k] = CAUSE_OCCLUDED
         elif pointed[k]:
             why[k] = CAUSE_STRETCH if stretched[k] else (CAUSE_TORQUE | CAUSE_ACCEL if cause[k] else CAUSE_CARRIED)
@@ -762,7 +765,7 @@ def publish(s, trk):
             why[k] = CAUSE_ACCEL if jumped[k] else 0     # put back where its neighbours' motion takes it
         elif why[k] == 0:
             why[k] = CAUSE_CARRIED          # simulated with the sub-tree of a joint above it
-        if mode[k] != FOLLOW or swp[k] or pointed[k] or jumped[k] or s.occl[k]:
+        if mode[k] != FOLLOW or swp[k] or pointed[k] or jumped[k] or occl[k]:
             state_out[k] = REPAIRED
             cause_out[k] = why[k] | (CAUSE_SWAP if swp[k] else 0)
             # a measurement put back where its neighbours' motion takes it is published as it is now
