@@ -1,10 +1,11 @@
 """Inverse kinematics: exact round trips, continuity, missing joints, and real CMU mocap."""
 import numpy as np
 import pytest
+from numba import njit
 
 from physkel import dynamics
 from physkel.dynamics import anthropometry as anthro
-from physkel.dynamics.ik import IK
+from physkel.dynamics.ik import IK, SINGULAR_SIN, _nearest, plan, solve_bone
 from physkel.dynamics.layouts import LAYOUTS
 
 from conftest import SHARED_DATA
@@ -115,3 +116,58 @@ def test_cmu_mocap_round_trip_and_continuity(path):
         assert rms < 2e-3
     if path.stem in ORDINARY:
         assert np.abs(np.diff(Q[:, 7:], axis=0)).max() < 0.5
+
+
+@njit
+def _both_solutions(u, a1, d0, arc, t1p, t2p):
+    """The two-solution choice of ik.solve_bone as it was before it skipped the far solution: both solved,
+    the one of least cost kept (the first on a tie)."""
+    c = a1[0] * u[0] + a1[1] * u[1] + a1[2] * u[2]
+    dp = u - c * a1
+    cdel = min(1.0, max(-1.0, c / arc[3]))
+    sdel = np.sqrt(1.0 - cdel * cdel)
+    delta = np.arccos(cdel)
+    best, out = np.inf, (t1p, t2p, 1.0, 0.0, 1.0, 0.0)
+    for sign in (1.0, -1.0):
+        ct, st = arc[4] * cdel - sign * arc[5] * sdel, arc[5] * cdel + sign * arc[4] * sdel
+        w = ct * d0 + st * arc[:3]
+        wp = w - (a1[0] * w[0] + a1[1] * w[1] + a1[2] * w[2]) * a1
+        x0, x1, x2 = wp[1] * dp[2] - wp[2] * dp[1], wp[2] * dp[0] - wp[0] * dp[2], wp[0] * dp[1] - wp[1] * dp[0]
+        y, x = a1[0] * x0 + a1[1] * x1 + a1[2] * x2, wp[0] * dp[0] + wp[1] * dp[1] + wp[2] * dp[2]
+        t1 = _nearest(np.arctan2(y, x), t1p)
+        t2 = _nearest(arc[6] + sign * delta, t2p)
+        cost = (t1 - t1p) ** 2 + (t2 - t2p) ** 2
+        if cost < best:
+            n = np.sqrt(x * x + y * y)
+            best, out = cost, (t1, t2, x / n, y / n, ct, st)
+    return out
+
+
+@njit
+def _solve(u, a1, d0, arc, t1p, t2p):
+    return solve_bone(u[0], u[1], u[2], a1[0], a1[1], a1[2], d0[0], d0[1], d0[2], arc[0], arc[1], arc[2], arc[3],
+                      arc[4], arc[5], arc[6], t1p, t2p)
+
+
+def test_solve_bone_skipping_the_far_solution_chooses_as_solving_both():
+    """solve_bone solves the solution whose second angle is nearer first and the other only if it could
+    still win: over random directions and previous angles (near either solution, between them, far off by
+    turns) every bone of a model gets the same bits as solving both."""
+    p = plan(dynamics.body_model("kinect_v2", 1.75, 70.0))
+    rng = np.random.default_rng(3)
+    skipped = 0
+    for n in range(len(p.bone_joint)):
+        a1, d0, arc = p.a1[n], p.d0[n], p.arc[n]
+        for _ in range(400):
+            u = rng.normal(size=3)
+            u /= np.linalg.norm(u)
+            c = a1 @ u
+            if np.linalg.norm(u - c * a1) < SINGULAR_SIN:
+                continue
+            t1p, t2p = rng.uniform(-7, 7, 2)
+            if rng.random() < 0.5:          # the previous frame at one solution, moved a little
+                t1p, t2p = np.array(_both_solutions(u, a1, d0, arc, t1p, t2p)[:2]) + rng.normal(0, 0.05, 2)
+            want, got = _both_solutions(u, a1, d0, arc, t1p, t2p), _solve(u, a1, d0, arc, t1p, t2p)
+            assert np.array_equal(np.array(got), np.array(want)), (n, u, t1p, t2p, got, want)
+            skipped += abs(got[1] - t2p) < 0.5
+    assert skipped > 1000     # the near-previous case, where the far solution is skipped, was exercised
