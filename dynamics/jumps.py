@@ -153,7 +153,7 @@ def initial_state(P, T, nbr, nbw):
     (n,), so that the first frame after them is judged (a person who just stepped in is protected from
     the first judged frame, not two frames later) by the body's own noise (a far or noisy body's feet
     depart from their neighbours' motion by centimetres every frame: a near body's scale would flag
-    them): (hist (4, J, 3), hist_t (2,), have (J,), scale2 (J, 2)) as jump_step keeps them. Each joint's
+    them): (hist (4, J, 3), hist_t (2,), have (J,), scale2 (J, 4)) as jump_step keeps them. Each joint's
     scale is the median of its departures' per-axis size over the calibration frames (as jump_step
     learns it, from the measurement: a median is not moved by a spike among them), and a joint on one
     bone's the median of its departures along the bone; the per-axis one never below S_PRIOR (the prior
@@ -161,7 +161,7 @@ def initial_state(P, T, nbr, nbw):
     P = np.asarray(P, dtype=np.float64)
     n, J = P.shape[0], P.shape[1]
     hist, hist_t, have, rho = predicted(P, T)
-    scale2 = np.full((J, 2), S_PRIOR * S_PRIOR)
+    scale2 = np.full((J, 4), S_PRIOR * S_PRIOR)
     if n < 3:
         return hist, hist_t, have, scale2
     rho = rho[2:]                                  # (n-2, J, 3), NaN where not predicted
@@ -179,12 +179,12 @@ def initial_state(P, T, nbr, nbw):
         depth = np.linalg.norm(Pk, axis=1)
         ray = Pk / np.maximum(depth, 1e-9)[:, None]
         z = np.clip(depth, Z_MIN, Z_MAX) / Z_REF
-        ax = (e * ray).sum(axis=1)
-        lat = np.maximum((e * e).sum(axis=1) - ax * ax, 0.0)
-        u = np.sqrt((ax * ax / z ** 4 + lat / z ** 2) / 3.0)
         # never below the prior: a few first frames of a person standing still are no measure of the
-        # motion to come (they only raise it, for a far or noisy body)
-        scale2[k, 0] = max(float(np.median(u)) / MEDIAN, S_PRIOR) ** 2
+        # motion to come (they only raise it, for a far or noisy body); the same of its own departure
+        # and of its neighbours' (the put-back's weights)
+        scale2[k, 0] = max(_axis_scale(e, ray, z), S_PRIOR) ** 2
+        scale2[k, 2] = max(_axis_scale(rho[:, k][seen], ray, z), S_PRIOR) ** 2
+        scale2[k, 3] = max(_axis_scale(rho[:, k][seen] - e, ray, z), S_PRIOR) ** 2
         if nbr[k, 1] < 0:
             # along the bone at the frame before (as _radial), beyond the prediction's own change of its length
             p = nbr[k, 0]
@@ -217,6 +217,14 @@ def initial_state(P, T, nbr, nbw):
             if len(u) >= 3:
                 scale2[k, 1] = max(float(np.median(u)) / MEDIAN_1D, S_MIN) ** 2
     return hist, hist_t, have, scale2
+
+
+def _axis_scale(v, ray, z):
+    """The per-axis scale at Z_REF of departures v (n, 3) at unit rays ray (n, 3) and depth factors z (n,):
+    the median of their depth-scaled per-axis RMS, in scales (as jump_step's running median learns it)."""
+    ax = (v * ray).sum(axis=1)
+    lat = np.maximum((v * v).sum(axis=1) - ax * ax, 0.0)
+    return float(np.median(np.sqrt((ax * ax / z ** 4 + lat / z ** 2) / 3.0))) / MEDIAN
 
 
 class CalibrationJumps:
@@ -349,15 +357,17 @@ def bone_fit(P, ok, k, e, nbr, nlen):
 def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last, rho, e, ray, thr, r2, lr2, gain,
               judged, jumped, alpha, floor, frames):
     """One frame. P (J, 3) the measurement (legs un-swapped), ok (J,) its usable joints; P is rewritten
-    where a joint jumped (jumped (J,) set there). State kept between frames: hist (4, J, 3) the accepted
-    positions of the last two frames at hist_t (2,), then each joint's filtered position and velocity (per
-    second) at the first of them (the last frame's accepted position is taken in when the next frame
-    comes: the online step may still rewrite it), have (J,) frames of history per joint (0-3: three, the
-    filter has one), scale2
-    (J, 2) the running per-axis noise scale squared at Z_REF and that of its bones' length changes (of a
-    joint on one bone: along its bone), run (J,) frames in a row blamed, e_last (J, 3) the departure at the
-    last blamed frame. Scratch: rho, e (J, 3), ray (J, 3), thr (J, 2) (the thresholds,
-    squared), r2, gain (J,), lr2 (J, 5), judged (J,). Returns whether any joint jumped."""
+    where a joint jumped (jumped (J,) set there; e[k] is then the shift it was put back by). State kept
+    between frames: hist (4, J, 3) the accepted positions of the last two frames at hist_t (2,), then each
+    joint's filtered position and velocity (per second) at the first of them (the last frame's accepted
+    position is taken in when the next frame comes: the online step may still rewrite it); have (J,)
+    frames of history per joint (0-3: three, the filter has one), scale2
+    (J, 4) the running per-axis noise scale squared at Z_REF of e, that of its bones' length changes (of a
+    joint on one bone: along its bone), the per-axis ones of rho (its own departure) and of rho - e (its
+    neighbours' interpolated departure), run (J,) frames
+    in a row blamed, e_last (J, 3) the departure at the last blamed frame. Scratch: rho, e (J, 3), ray
+    (J, 3), thr (J, 2) (the thresholds, squared), r2, gain (J,), lr2 (J, 5), judged (J,). Returns whether
+    any joint jumped."""
     J = P.shape[0]
     h0 = hist_t[1] - hist_t[0]
     h1 = t - hist_t[1]
@@ -517,14 +527,29 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
         grow = _r2(e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], z2 * z2, z2) / 3.0 > \
             MEDIAN * MEDIAN * scale2[k, 0]
         scale2[k, 0] = max(scale2[k, 0] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
+        grow = _r2(rho[k, 0], rho[k, 1], rho[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], z2 * z2, z2) / 3.0 > \
+            MEDIAN * MEDIAN * scale2[k, 2]
+        scale2[k, 2] = max(scale2[k, 2] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
+        grow = _r2(rho[k, 0] - e[k, 0], rho[k, 1] - e[k, 1], rho[k, 2] - e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2],
+                   z2 * z2, z2) / 3.0 > MEDIAN * MEDIAN * scale2[k, 3]
+        scale2[k, 3] = max(scale2[k, 3] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
         if nbr[k, 1] < 0:       # a joint on one bone: the noise along its bone
             radial, proj, cos2, b0, b1, b2 = _radial(P, rho, hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2],
                                                      ray[k, 0], ray[k, 1], ray[k, 2])
             grow = radial * radial > MEDIAN_1D * MEDIAN_1D * scale2[k, 1] * (cos2 * z2 * z2 + (1.0 - cos2) * z2)
             scale2[k, 1] = max(scale2[k, 1] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
+    # a jumped joint is put back at its own prediction (P - rho) plus the share of its neighbours'
+    # departure n = rho - e that its own departure follows on clean frames: the regression coefficient
+    # of rho on n, cov / var(n) = (var(rho) + var(n) - var(e)) / (2 var(n)), from the running scales, in
+    # [0, 1] (1: P - e, where its neighbours' motion takes it). A joint that keeps its own course while
+    # its neighbours move (a shoulder beside a waving elbow: rho small, e as large as n) is put where
+    # its course takes it, not moved by their motion; one that moves with its chain (e small) where the
+    # chain takes it
     for k in range(J):
         if jumped[k]:
+            beta = min(1.0, max(0.0, 0.5 * (scale2[k, 2] + scale2[k, 3] - scale2[k, 0]) / scale2[k, 3]))
             for j in range(3):
+                e[k, j] = rho[k, j] + beta * (e[k, j] - rho[k, j])
                 P[k, j] -= e[k, j]
     # the accepted positions become the history; a joint taken again after a run of blame starts afresh
     # (its accepted velocity was the repair's, not the measurement's)
@@ -551,7 +576,7 @@ def jumps_recording(P, OK, T, nbr, nbw, nlen, alpha, floor, frames, JUMPED, DEPA
     hist = np.zeros((4, J, 3))
     hist_t = np.zeros(2)
     have = np.zeros(J, np.int64)
-    scale2 = np.full((J, 2), S_PRIOR * S_PRIOR)
+    scale2 = np.full((J, 4), S_PRIOR * S_PRIOR)
     run = np.zeros(J, np.int64)
     e_last = np.zeros((J, 3))
     rho, e, ray = np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3))

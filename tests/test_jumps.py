@@ -2,6 +2,8 @@
 frames are left alone: CMU 01_01 (23 s of real optical mocap: walking, turning, climbing) with 3 mm of
 sensor jitter, 2.5 m in front of the sensor, and 5-15 cm spikes of 1-3 frames on those joints, the ones
 torque and bone stretch miss (dynamics.jumps)."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -288,3 +290,60 @@ def test_a_spike_on_an_unjudged_first_frame_does_not_lead_the_calibration_offset
     # average: 52 repaired)
     assert wrong <= 1, wrong
     assert worst < 0.05, worst
+
+
+WAVE = Path(__file__).resolve().parents[1] / "service/samples/Ges01_wavehand.csv"
+
+
+def _wave_repairs():
+    """The clean real wave (Kinect v2, nothing injected) online: [(frame, joint, raw's and the output's
+    distance from the midpoint of the measurements of the frames either side, m)] for every repaired
+    frame-joint with a frame on both sides."""
+    rec = read_recording(WAVE)
+    P = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
+    out = Pipeline(OnlineSettings(), rec.layout).run(rec)
+    O = np.stack([f.bodies[0].joints for f in out]).astype(np.float64)
+    repaired = np.stack([f.bodies[0].state for f in out]) == REPAIRED
+    mid = np.full_like(P, np.nan)
+    mid[1:-1] = 0.5 * (P[:-2] + P[2:])
+    repaired[[0, -1]] = False
+    return [(t, k, float(np.linalg.norm(P[t, k] - mid[t, k])), float(np.linalg.norm(O[t, k] - mid[t, k])))
+            for t, k in zip(*np.nonzero(repaired))]
+
+
+def test_a_joint_that_keeps_its_course_beside_a_waving_arm_is_not_moved_by_the_arm():
+    """The real wave: the shoulder beside the waving elbow and hand did what its own prediction said; a
+    put-back where its neighbours' motion takes it (P - e) added the arm's motion to it (2 mm off the
+    midpoint of the frames either side became 31 mm). A put-back weighs its own prediction and its
+    neighbours' by how well each has followed it on clean frames (dynamics.jumps)."""
+    reps = _wave_repairs()
+    shoulder = KINECT_V2.index("ShoulderRight")
+    worse = [(t, KINECT_V2.names[k], round(1000 * r), round(1000 * o)) for t, k, r, o in reps if o > r + 0.001]
+    # measured: 29 repairs (main: 32), 18 end farther than raw from the midpoint (main 22), at most 59 mm
+    # from it (main 68); the shoulder's at most 13 mm (main 31)
+    assert len(reps) <= 30, len(reps)
+    assert len(worse) <= 19, worse
+    assert max(o for _, _, _, o in reps) <= 0.062
+    assert max(o for _, k, _, o in reps if k == shoulder) <= 0.015
+
+
+def test_spikes_on_the_walk_are_still_put_back_near_the_truth():
+    """The spiked walk of the first test (5-15 cm spikes of 1-3 frames on the spine, knees and ankles):
+    every caught spike frame is published near the truth, and nearer it than the spike."""
+    rec, events = _spiked_walk()
+    _, truth = _walk(2.5)
+    P = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
+    out = Pipeline(OnlineSettings(), rec.layout).run(rec)
+    O = np.stack([f.bodies[0].joints for f in out]).astype(np.float64)
+    repaired = np.stack([f.bodies[0].state for f in out]) == REPAIRED
+    err, raw = [], []
+    for k, a, b, _ in events:
+        for t in range(a, b):
+            if repaired[t, k]:
+                err.append(np.linalg.norm(O[t, k] - truth[t, k]))
+                raw.append(np.linalg.norm(P[t, k] - truth[t, k]))
+    err, raw = np.array(err), np.array(raw)
+    assert len(err) >= 60
+    # measured: MEDIAN mm median, P90 mm 90th percentile (main: ...), against raw's RAW mm
+    assert np.median(err) <= 0.02, np.median(err)
+    assert np.mean(err < raw) >= 0.95
