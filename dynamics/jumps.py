@@ -51,9 +51,16 @@ The cue, per modelled joint k with data and two frames of history, at frame t:
   length changes since the last frame of its bones to other such joints, at RADIAL times their running
   noise scales (the energy of the bone it shares with a neighbour counts for whichever of the two is
   taken out).
-A blamed joint's measurement is replaced by the position its neighbours' motion gives it, P_k - e_k (the
-repair is that position, not a hold), and that position is the accepted one the next frame is judged
-against, so a spike of several frames stays caught and its return is not. A jump holds its offset until
+A blamed joint's measurement is replaced by an estimate, not held: its own prediction P_k - rho_k plus the
+share c_k of its neighbours' interpolated departure n_k = rho_k - e_k that its own departure follows on
+clean frames (c_k = 1: P_k - e_k, the position its neighbours' motion gives it). c_k is the regression
+coefficient of rho_k on n_k, cov / var(n) = (var(rho) + var(n) - var(e)) / (2 var(n)) in [0, 1], from
+running per-axis scales of rho_k, n_k and e_k (medians, fed by the same clean frames as s_k): a joint
+moving with its chain (a wrist, e small) goes where the chain takes it; one keeping its own course while
+its neighbours move (a shoulder beside a waving elbow: rho small, e as large as n) is not moved by their
+motion (P - e put such a shoulder 31 mm off where it was measured 2 mm off the frames either side). That
+position is the accepted one the next frame is judged against, so a spike of several frames stays caught
+and its return is not. A jump holds its offset until
 it snaps back: blame whose departure changes by more than PLATEAU of itself from one frame to the next,
 or goes on for more than `frames` frames in a row, is the measurement moving on: it is taken again (and
 judged afresh from two frames of its own). Sensor tracking states are not used. One frame at a time,

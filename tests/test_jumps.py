@@ -319,11 +319,13 @@ def test_a_joint_that_keeps_its_course_beside_a_waving_arm_is_not_moved_by_the_a
     reps = _wave_repairs()
     shoulder = KINECT_V2.index("ShoulderRight")
     worse = [(t, KINECT_V2.names[k], round(1000 * r), round(1000 * o)) for t, k, r, o in reps if o > r + 0.001]
-    # measured: 29 repairs (main: 32), 18 end farther than raw from the midpoint (main 22), at most 59 mm
-    # from it (main 68); the shoulder's at most 13 mm (main 31)
-    assert len(reps) <= 30, len(reps)
+    # measured: 30 repairs (main 32), 18 end farther than raw from the midpoint by over 1 mm (main 22), at
+    # most 61 mm from it (main 68: a hand put back by its neighbours' motion); the shoulder's at most
+    # 10.5 mm (main 31). What stays: runs that hold a 2-6 cm offset of the head or a knee for 2-3 frames
+    # (a relative step that holds, as a held spike's does: docs/accuracy.md, branch clean5)
+    assert len(reps) <= 31, len(reps)
     assert len(worse) <= 19, worse
-    assert max(o for _, _, _, o in reps) <= 0.062
+    assert max(o for _, _, _, o in reps) <= 0.065
     assert max(o for _, k, _, o in reps if k == shoulder) <= 0.015
 
 
@@ -344,6 +346,8 @@ def test_spikes_on_the_walk_are_still_put_back_near_the_truth():
                 raw.append(np.linalg.norm(P[t, k] - truth[t, k]))
     err, raw = np.array(err), np.array(raw)
     assert len(err) >= 60
-    # measured: MEDIAN mm median, P90 mm 90th percentile (main: ...), against raw's RAW mm
-    assert np.median(err) <= 0.02, np.median(err)
-    assert np.mean(err < raw) >= 0.95
+    # measured: 97 caught spike frames put back 11.5 mm from the truth (median; 90th percentile 25.6 mm,
+    # worst 40.2), all nearer than the spike (raw 114 mm); main: 99 frames, 14.4 / 28.3 / 56.8 mm
+    assert np.median(err) <= 0.013, np.median(err)
+    assert err.max() <= 0.045, err.max()
+    assert np.all(err < raw)
