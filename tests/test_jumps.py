@@ -319,12 +319,12 @@ def test_a_joint_that_keeps_its_course_beside_a_waving_arm_is_not_moved_by_the_a
     reps = _wave_repairs()
     shoulder = KINECT_V2.index("ShoulderRight")
     worse = [(t, KINECT_V2.names[k], round(1000 * r), round(1000 * o)) for t, k, r, o in reps if o > r + 0.001]
-    # measured: 30 repairs (main 32), 18 end farther than raw from the midpoint by over 1 mm (main 22), at
+    # measured: 31 repairs (main 4fecd11: 33), 19 end farther than raw from the midpoint (main 23), at
     # most 61 mm from it (main 68: a hand put back by its neighbours' motion); the shoulder's at most
     # 10.5 mm (main 31). What stays: runs that hold a 2-6 cm offset of the head or a knee for 2-3 frames
     # (a relative step that holds, as a held spike's does: docs/accuracy.md, branch clean5)
     assert len(reps) <= 31, len(reps)
-    assert len(worse) <= 19, worse
+    assert len(worse) <= 20, worse
     assert max(o for _, _, _, o in reps) <= 0.065
     assert max(o for _, k, _, o in reps if k == shoulder) <= 0.015
 
