@@ -35,18 +35,18 @@ hand tip spiking on one of those frames reached the game).
 import numpy as np
 from numba import njit
 
+# the depth the running residual is expressed at, the depths clamped to, the calibration frames before one
+# is judged: the jump test's own
+from .jumps import MIN_CALIBRATION, Z_MAX, Z_MIN, Z_REF
 from .numba_cache import CALLEE_ONLY, configure
 
 configure()
 
 DEVIATION_MIN = 0.06    # m: the Kinect's hand-tip noise (8 mm per axis on each end) stays below this
-Z_REF = 2.5             # m: the depth the running residual is expressed at (as dynamics.jumps)
-Z_MIN, Z_MAX = 0.5, 8.0     # m: depths beyond these are clamped (a frame whose origin is not the sensor)
 DEVIATION_SHARE = 0.5   # of the joint's length
 SPREAD = 3.5            # times the running mean residual
 SPREAD_WEIGHT = 1.0 / 30.0   # per frame: the running mean residual forgets over about a second
 HOLD_FRAMES = 6         # a rejected offset this steady is the hand's new shape
-MIN_CALIBRATION = 5     # calibration frames before one is judged (as dynamics.jumps)
 AVERAGE = 0.7           # weight of an accepted offset in the running expected one
 # Output states (dynamics.frames) and cause bits (dynamics.frames.CAUSE_*), repeated for the compiled code.
 VALID, INFERRED_VALID, REPAIRED, HELD = 0, 1, 2, 3

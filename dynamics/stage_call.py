@@ -95,8 +95,12 @@ def dispatcher(name: str):
     """The compiled function a name of the tables stands for."""
     import importlib
 
-    module = "online_step" if name in STAGES else KERNELS[name][0]
-    return getattr(importlib.import_module(f"{__package__}.{module}"), name)
+    return getattr(importlib.import_module(f"{__package__}.{_module(name)}"), name)
+
+
+def _module(name: str) -> str:
+    """The module of dynamics a name of the tables is defined in."""
+    return "online_step" if name in STAGES else KERNELS[name][0]
 
 
 def _return_type(name: str):
@@ -124,13 +128,9 @@ def _named(fn) -> str | None:
         return None
     py = fn.dispatcher.py_func
     name = py.__name__
-    if name in STAGES:
-        module = "online_step"
-    elif name in KERNELS:
-        module = KERNELS[name][0]
-    else:
+    if name not in STAGES and name not in KERNELS:
         return None
-    return name if py.__module__ == f"{__package__}.{module}" else None
+    return name if py.__module__ == f"{__package__}.{_module(name)}" else None
 
 
 @intrinsic

@@ -112,14 +112,28 @@ def test_the_clean_walk_is_left_alone():
         assert false_flags <= 0.01, (mode, false_flags)
 
 
-def test_a_spike_in_a_body_s_first_frames_is_caught_and_kept_out_of_its_calibration():
-    """A person who just stepped in: spikes on the frames the body is calibrated from (the 6th to the 8th)
-    and the first ones after (online), each on its own short take cut from the walk."""
+def _entry_walk(distance):
+    """CMU 01_01 and its positions (T, J, 3) with the root's mean `distance` m in front of the sensor (skips
+    when the clip is absent): the walk that short takes of a person just stepping in are cut from."""
     if not CLIP_01_01.exists():
         pytest.skip(f"{CLIP_01_01} not present")
     rec = read_recording(CLIP_01_01)
     truth = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
-    truth += np.array([0.0, 0.0, 2.5]) - np.nanmean(truth[:, KINECT_V2.root], axis=0)
+    return rec, truth + np.array([0.0, 0.0, distance]) - np.nanmean(truth[:, KINECT_V2.root], axis=0)
+
+
+def _run_take(rec, start, P):
+    """The online pipeline's frames over a take: the positions P (n, J, 3) as one new body, at the times
+    and with the tracking states of rec's frames from `start` on."""
+    frames = [Frame(rec.frames[start + f].t, (Body(1, P[f], rec.frames[start].bodies[0].state),))
+              for f in range(len(P))]
+    return Pipeline(OnlineSettings(), rec.layout).run(Recording(rec.layout, "entry", frames, sensor=rec.sensor))
+
+
+def test_a_spike_in_a_body_s_first_frames_is_caught_and_kept_out_of_its_calibration():
+    """A person who just stepped in: spikes on the frames the body is calibrated from (the 6th to the 8th)
+    and the first ones after (online), each on its own short take cut from the walk."""
+    rec, truth = _entry_walk(2.5)
     rng = np.random.default_rng(3)
     caught, better, n = 0, 0, 0
     for i, start in enumerate(range(0, len(truth) - 60, 60)):
@@ -128,9 +142,7 @@ def test_a_spike_in_a_body_s_first_frames_is_caught_and_kept_out_of_its_calibrat
         at = 5 + i % 6
         d = rng.normal(size=3)
         P[at, k] += rng.uniform(0.08, 0.15) * d / np.linalg.norm(d)
-        frames = [Frame(rec.frames[start + f].t, (Body(1, P[f], rec.frames[start].bodies[0].state),))
-                  for f in range(40)]
-        out = Pipeline(OnlineSettings(), rec.layout).run(Recording(rec.layout, "entry", frames, sensor=rec.sensor))
+        out = _run_take(rec, start, P)
         b = out[at].bodies[0]
         caught += b.state[k] == REPAIRED
         better += np.linalg.norm(b.joints[k] - truth[start + at, k]) < np.linalg.norm(P[at, k] - truth[start + at, k])
@@ -192,11 +204,7 @@ def test_a_hand_tip_or_thumb_spike_in_a_body_s_first_frames_is_caught():
     is calibrated from (the 6th to the 8th: dynamics.extremities.calibration_rejects) or on the first
     ones the kernel judges (the 9th and 10th: it starts from the last accepted calibration offset), each
     on its own short take cut from the walk; the same takes unspiked have no tip or thumb repaired."""
-    if not CLIP_01_01.exists():
-        pytest.skip(f"{CLIP_01_01} not present")
-    rec = read_recording(CLIP_01_01)
-    truth = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
-    truth += np.array([0.0, 0.0, 3.0]) - np.nanmean(truth[:, KINECT_V2.root], axis=0)
+    rec, truth = _entry_walk(3.0)
     rng = np.random.default_rng(5)
     caught, better, calm, n = 0, 0, 0, 0
     for i, start in enumerate(range(0, len(truth) - 30, 30)):
@@ -206,10 +214,7 @@ def test_a_hand_tip_or_thumb_spike_in_a_body_s_first_frames_is_caught():
         d = rng.normal(size=3)
         P[at, k] += rng.uniform(0.10, 0.30) * d / np.linalg.norm(d)
         for X, spiked in ((P, True), (clean, False)):
-            frames = [Frame(rec.frames[start + f].t, (Body(1, X[f], rec.frames[start].bodies[0].state),))
-                      for f in range(20)]
-            out = Pipeline(OnlineSettings(), rec.layout).run(Recording(rec.layout, "entry", frames,
-                                                                        sensor=rec.sensor))
+            out = _run_take(rec, start, X)
             S = np.stack([f.bodies[0].state for f in out])[:, TIPS]
             if spiked:
                 b = out[at].bodies[0]
@@ -265,11 +270,7 @@ def test_a_spike_on_an_unjudged_first_frame_does_not_lead_the_calibration_offset
     calibration does not judge yet): the frames after it are judged against the median of the offsets
     before them, so their true offsets are not put back onto the spiked one (a running average weighing the
     spike at 0.7 rejected frames 6-8 and published them about 10 cm off)."""
-    if not CLIP_01_01.exists():
-        pytest.skip(f"{CLIP_01_01} not present")
-    rec = read_recording(CLIP_01_01)
-    truth = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
-    truth += np.array([0.0, 0.0, 3.0]) - np.nanmean(truth[:, KINECT_V2.root], axis=0)
+    rec, truth = _entry_walk(3.0)
     rng = np.random.default_rng(11)
     wrong, worst, n = 0, 0.0, 0
     for i, start in enumerate(range(0, len(truth) - 30, 30)):
@@ -277,9 +278,7 @@ def test_a_spike_on_an_unjudged_first_frame_does_not_lead_the_calibration_offset
         k, at = TIPS[i % len(TIPS)], 3 + i % 2
         d = rng.normal(size=3)
         P[at, k] += 0.15 * d / np.linalg.norm(d)
-        frames = [Frame(rec.frames[start + f].t, (Body(1, P[f], rec.frames[start].bodies[0].state),))
-                  for f in range(20)]
-        out = Pipeline(OnlineSettings(), rec.layout).run(Recording(rec.layout, "entry", frames, sensor=rec.sensor))
+        out = _run_take(rec, start, P)
         for f in range(at + 1, 12):
             b = out[f].bodies[0]
             wrong += b.state[k] == REPAIRED
