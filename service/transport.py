@@ -20,6 +20,12 @@ PRIORITIES = {"real_time": zenoh.Priority.REAL_TIME, "interactive_high": zenoh.P
               "data": zenoh.Priority.DATA, "data_low": zenoh.Priority.DATA_LOW,
               "background": zenoh.Priority.BACKGROUND}
 
+# Zenoh retries an endpoint it cannot reach after 1 s, doubling to 4 s. A recorder or viewer started just
+# before its daemon, or left by a daemon that restarts, then joins up to 4 s after the daemon listens and
+# misses those frames. Retrying from 0.1 s, growing to 0.5 s, costs one loopback connect attempt a half
+# second. A config_file that sets connect/retry keeps its own.
+CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}
+
 
 def keys(sensor: str) -> dict[str, str]:
     return {"frames": f"physkel/{sensor}/frames", "status": f"physkel/{sensor}/status",
@@ -38,6 +44,8 @@ def session_config(zc: dict) -> zenoh.Config:
     if zc["mode"] == "peer":
         config.insert_json5("listen/endpoints", json.dumps(zc["listen"]))
     config.insert_json5("connect/endpoints", json.dumps(zc["connect"]))
+    if json.loads(config.get_json("connect/retry")) is None:
+        config.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     return config
 
 
