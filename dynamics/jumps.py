@@ -68,6 +68,8 @@ causal (frame t is decided when it arrives); offline runs the same step over a r
 calibration frames are judged too (CalibrationJumps), and the kernel starts from their history and noise
 (initial_state), so a person who just stepped in is protected from the first judged frame.
 """
+import functools
+
 import numpy as np
 from numba import njit
 
@@ -264,11 +266,21 @@ class CalibrationJumps:
         hist, hist_t, have, scale2 = initial_state(P_before, T_before, nbr, w)
         X = np.where(ok[:, None], P, 0.0)
         rho, e, ray, thr, r2, lr2, gain, judged = self._scratch
-        any_jump = jump_step(X, np.ascontiguousarray(ok), float(t), nbr, w, nlen, hist, hist_t, have, scale2,
-                             self.run, self.e_last, rho, e, ray, thr, r2, lr2, gain, judged, self.jumped, self.alpha,
-                             self.floor, self.frames)
+        any_jump = _calibration_jump_step()(
+            X, np.ascontiguousarray(ok), float(t), nbr, w, nlen, hist, hist_t, have, scale2, self.run, self.e_last, rho,
+            e, ray, thr, r2, lr2, gain, judged, self.jumped, self.alpha, self.floor, self.frames)
         P[ok] = X[ok]
         return any_jump
+
+
+@functools.cache
+def _calibration_jump_step():
+    """jump_step's overload for the online step's argument types (borrowed arrays: dynamics.borrowed), so
+    that it is compiled once for both callers."""
+    from .borrowed import Borrowing
+    from .stage_call import signature
+
+    return Borrowing(jump_step, signature("jump_step"))
 
 
 def _read_only(a):

@@ -3,6 +3,7 @@ t is final as soon as it arrives). A body is calibrated from its first frames (b
 then every frame runs the compiled step of `online_step`."""
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass
 
@@ -22,7 +23,8 @@ from .ik import plan
 from .jumps import CalibrationJumps, initial_state, jump_plan
 from .layouts import Layout, get_layout
 from .model import Data, body_model, measured_bone_lengths, offset_lengths
-from .online_state import BodyKernel, allocate
+from .borrowed import Borrowing
+from .online_state import BodyKernel, allocate, field_types
 from .orientation import Orientation
 from .calibration import DEFAULT_MASS, estimated_height
 from .swaps import hip_pair, leg_pairs
@@ -94,6 +96,14 @@ def _entry_point(kernel: BodyKernel):
     if sig not in K.step.overloads:
         K.step.compile(sig)
     return K.step.overloads[sig].entry_point
+
+
+@functools.cache
+def placements() -> Borrowing:
+    """kernels.placements for the online kernel's field types (borrowed arrays, dynamics.borrowed): the
+    world placements it computes are then the publish stage's, compiled once for both."""
+    return Borrowing(kernels.placements, field_types("parent", "axis", "E_tree", "r_tree", "q_out", "E", "r", "oR",
+                                                     "op"))
 
 
 def usable(P: np.ndarray, S: np.ndarray) -> np.ndarray:
@@ -203,7 +213,7 @@ class BodyState:
         accel_floor. Real motion from rest must not trip a detector whose window has only seen rest; a
         glitch of 10 cm in one frame is tens of times beyond these."""
         lay, J = self.layout, self.layout.n_joints
-        kernels.placements(model.parent, model.axis, model.E_tree, model.r_tree, model.neutral(), data.E, data.r,
+        placements()(model.parent, model.axis, model.E_tree, model.r_tree, model.neutral(), data.E, data.r,
                            data.oR, data.op)
         com = data.op + np.einsum("bij,bj->bi", data.oR, model.body_com)
         floors = np.zeros(2 * J)

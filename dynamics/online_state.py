@@ -20,6 +20,7 @@ from numba.experimental import structref
 from numba.extending import intrinsic
 from numba.np.arrayobj import populate_array
 
+from .borrowed import BorrowedArray
 from .numba_cache import configure
 from .stage_call import SLOT, addresses
 
@@ -332,8 +333,16 @@ def kernel_type() -> BodyKernelType:
     """The numba type of every body's kernel, from the table alone (GIVEN fields read-only, all arrays
     C-contiguous, as `allocate` makes them): what the online step is compiled for, before any body exists.
     Built once (2 ms of building 150 field types: stage_call.addresses asks for it per stage, per body)."""
-    return BodyKernelType([(f.name, types.Array(numba.from_dtype(f.dtype), len(f.shape), "C",
-                                                readonly=f.role == GIVEN)) for f in FIELDS])
+    return BodyKernelType([(f.name, BorrowedArray(numba.from_dtype(f.dtype), len(f.shape), "C",
+                                                  readonly=f.role == GIVEN)) for f in FIELDS])
+
+
+def field_types(*names: str) -> tuple:
+    """The numba types of these fields of the body kernel (borrowed arrays, dynamics.borrowed): the argument
+    types of a compiled function the step calls with them, for its other callers to call the same overload
+    (borrowed.Borrowing)."""
+    fields = kernel_type().field_dict
+    return tuple(fields[n] for n in names)
 
 
 def field_shape(field: Field, sizes: dict[str, int]) -> tuple[int, ...]:

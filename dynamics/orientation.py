@@ -31,6 +31,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
+from .borrowed import Borrowing, plain
 from .ik import _copy33, _mul33, _root_frame, plan
 from .layouts import Layout, get_layout
 from .model import Model, _read_only, body_model
@@ -131,7 +132,7 @@ def orient_pose(order, parents, ref, q, joints, R, O, prev, out):
 @njit(cache=True)
 def orient_measured(order, parents, ref, pelvis, P, ok, joints, R_prev, R, O, prev, out):
     """orient_frame with the root rotation measured from the pelvis in P where ok (else R_prev)."""
-    _root_frame(P, ok, pelvis, R_prev, R)
+    _root_frame(P, ok, pelvis, plain(R_prev), plain(R))     # of the IK's types (its R are views)
     return orient_frame(order, parents, ref, R, joints, O, prev, out)
 
 
@@ -143,6 +144,17 @@ def orient_batch(order, parents, ref, Q, JOINTS, R, O, first, OUT):
         orient_pose(order, parents, ref, Q[t], JOINTS[t], R, O, prev, OUT[t])
         prev = OUT[t]
     return OUT
+
+
+@lru_cache(maxsize=None)
+def _orient_measured() -> Borrowing:
+    """orient_measured for the online kernel's field types (borrowed arrays, dynamics.borrowed): the
+    orient_frame it calls is then the publish stage's, compiled once for both."""
+    from .online_state import field_types
+
+    return Borrowing(orient_measured, field_types("orient_order", "lparent", "orient_ref", "pelvis", "P", "ok",
+                                                  "joints_out", "orient_R", "orient_R", "orient_O", "orient",
+                                                  "orient"))
 
 
 @lru_cache(maxsize=None)
@@ -182,7 +194,7 @@ class Orientation:
     def measured(self, P: np.ndarray, ok: np.ndarray, joints: np.ndarray) -> np.ndarray:
         """Orientations for measured positions P (J, 3) usable where ok (J,), published as `joints`."""
         self.R_prev[:] = self.R
-        return orient_measured(*self._args, self._pelvis, P, ok, joints, self.R_prev, self.R, self.O, self.out,
+        return _orient_measured()(*self._args, self._pelvis, P, ok, joints, self.R_prev, self.R, self.O, self.out,
                                self.out)
 
     def batch(self, Q: np.ndarray, joints: np.ndarray) -> np.ndarray:

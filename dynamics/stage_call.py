@@ -29,6 +29,8 @@ from numba.core import cgutils
 from numba.core.errors import TypingError
 from numba.extending import intrinsic
 
+from .borrowed import borrowed
+
 _P, _TRK, _F8, _B1, _I8 = numba.float64[:, ::1], numba.uint8[::1], numba.float64, numba.boolean, numba.int64
 
 # the stages of online_step called through a pointer (by the step; the occlusion stage by measure):
@@ -52,7 +54,8 @@ STAGES = {
 # the kernels of other modules that stages call through a pointer: name -> (its module in dynamics, its
 # argument types: a name is the type of that field of the body kernel, as the stages pass them; its
 # return type). Another call of them (the offline code, the calibration) links them as usual
-_VEC = numba.float64[::1]       # the configuration, velocity or torque vector they return
+_VIEW = numba.float64[::1]      # a view of a field (a plain, counted array: dynamics.borrowed)
+_VEC = borrowed(_VIEW)          # the configuration, velocity or torque vector they return (their argument)
 _MODEL = ("parent", "axis", "E_tree", "r_tree", "I")
 KERNELS = {
     "jump_step": ("jumps", (
@@ -66,10 +69,11 @@ KERNELS = {
         "occ_on", "occ_kind", "occ_t0",
         "occ_latched", "occ_quiet_n", "occ_was", "occ_mean", "occ_vel", "occ_last", "occ_tlast", "occ_seen",
         "occ_cov", "occ_var_o", "occ_var_s", "occ_mean_o", "occl", "occl_quiet"), types.none),
-    # q0 (q_out[:7]), q_prev (a row of hist_q) and q are of q_m's type, dirs P's, use_dir no_use's
+    # q0 (q_out[:7]) and q_prev (a row of hist_q, or q_out) are views (plain arrays), q is q_m, dirs P,
+    # use_dir no_use
     "ik_frame": ("ik", (
         "bone_joint", "bone_parent", "parent_frame", "a1", "a2", "d0", "arc", "pelvis", "joint_offset", "P", "ok",
-        "P", "no_use", "q_m", "q_m", "q_m", "held", "Rb", "jp", "W3"), _VEC),
+        "P", "no_use", _VIEW, _VIEW, "q_m", "held", "Rb", "jp", "W3"), _VEC),
     "rnea": ("kernels", (*_MODEL, "q_m", "v_m", "a_m", "g", "E", "r", "vb", "ab", "fb", "h6", "tau"), _VEC),
     "aba_hybrid": ("kernels", (
         *_MODEL, "q_sim", "v_sim", "a_m", "tau2", "simb", "g", "E", "r", "vb", "c", "IA", "pA", "U", "dd", "u",

@@ -88,20 +88,19 @@ def _body_kernel(layout):
 
 def _orient_measured(layout):
     """Orientation.measured (the calibration frames' orientations; the publish stage computes them
-    afterwards), for its arrays: it finds orient_frame and the IK's root frame compiled."""
-    from .orientation import Orientation, orient_measured
+    afterwards), for the body kernel's field types as Orientation.measured calls it: it finds orient_frame and
+    the IK's root frame compiled."""
+    from .orientation import _orient_measured
 
-    o, t = Orientation(layout), numba.typeof
-    P, ok = np.zeros((1, 3)), np.zeros(1, np.bool_)     # stand-ins of their types
-    orient_measured.compile(tuple(map(t, (*o._args, o._pelvis, P, ok, P, o.R_prev, o.R, o.O, o.out, o.out))))
+    measured = _orient_measured()
+    measured.dispatcher.compile(measured.sig)
 
 
 def _placements(layout):
-    """kernels.placements on a Model's (read-only) arrays and a Data's, as calibration calls it."""
-    model = body_model(layout, 1.75, 70.0)
-    data = Data(model)
-    kernels.placements.compile(tuple(map(numba.typeof, (model.parent, model.axis, model.E_tree, model.r_tree,
-                                                        model.neutral(), data.E, data.r, data.oR, data.op))))
+    """kernels.placements for the body kernel's field types, as calibration calls it (online.placements)."""
+    from .online import placements
+
+    kernels.placements.compile(placements().sig)
 
 
 _M2, _V = numba.float64[:, ::1], numba.float64[::1]     # a 3x3 matrix, a quaternion: rows of C arrays
@@ -159,6 +158,8 @@ UNITS = (
 
 def _person(layout: str, frames: int = 40) -> list[Frame]:
     """A synthetic person waving every joint a little, 2.5 m in front of the sensor, at 30 Hz."""
+    from .online import placements
+
     lay = get_layout(layout)
     model = body_model(lay, 1.75, 70.0)
     data = Data(model)
@@ -167,7 +168,7 @@ def _person(layout: str, frames: int = 40) -> list[Frame]:
     for i in range(frames):
         q = model.neutral()
         q[7:] += 0.2 * np.sin(i / 5.0)
-        kernels.placements(model.parent, model.axis, model.E_tree, model.r_tree, q, data.E, data.r, data.oR,
+        placements()(model.parent, model.axis, model.E_tree, model.r_tree, q, data.E, data.r, data.oR,
                            data.op)
         P = np.zeros((lay.n_joints, 3))
         for k in range(lay.n_joints):
