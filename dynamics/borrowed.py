@@ -39,6 +39,12 @@ class BorrowedArray(types.Array):
         name = f"borrowed {'readonly ' if readonly else ''}array({dtype}, {ndim}d, {layout})"
         super().__init__(dtype, ndim, layout, readonly=readonly, name=name)
 
+    def __repr__(self):
+        # not types.Array's: a StructRef type's key is its name, which holds its fields' repr (a struct of
+        # borrowed fields must not be the same type as one of plain fields)
+        return (f"BorrowedArray({self.dtype!r}, {self.ndim}, '{self.layout}', {not self.mutable}, "
+                f"aligned={self.aligned})")
+
     @property
     def plain(self) -> types.Array:
         """The counted array type of the same dtype, dimensions, layout and writability."""
