@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import numba
 from numba import njit
 
 sys.path[0] = str(Path(__file__).resolve().parents[1])   # the checkout, for the benchmarks.* helpers
@@ -27,6 +28,7 @@ import pinocchio as pin   # noqa: E402
 
 from physkel.drivers.files import read_recording   # noqa: E402
 from physkel.dynamics import online_step as K   # noqa: E402
+from physkel.dynamics import stage_call   # noqa: E402
 from physkel.dynamics.frames import REPAIRED, Body, Frame   # noqa: E402
 from physkel.dynamics.online import OnlineSettings, Pipeline   # noqa: E402
 from physkel.dynamics.urdf import to_urdf   # noqa: E402
@@ -84,15 +86,22 @@ def stage_profile(frames: list[Frame]) -> None:
     inputs = [(f.bodies[0].positions, f.bodies[0].state, f.t) for f in frames[60:]]
     pipe, body = calibrated()
     s = body.kernel
-    call = {name: getattr(K, name) for name in STAGES}
+
+    def entry(fn, sig):     # the overload the step calls, called as the step is (BodyState.step)
+        fn.compile(sig)
+        return fn.overloads[sig].entry_point
+    call = {name: entry(getattr(K, name), stage_call.signature(name)) for name in STAGES}
+    point_repair = entry(K.point_repair, stage_call.signature("point_repair"))
+    empty = entry(_empty, (numba.typeof(s), stage_call._P, stage_call._TRK, numba.float64))
+    step = entry(K.step, (numba.typeof(s), stage_call._P, stage_call._TRK, numba.float64))
     spent = {name: [] for name in STAGES}
     clock = time.perf_counter_ns     # per call: thread_time's system call would cost more than some stages
-    empty = []
+    empty_ns = []
     staged = []
     for P, trk, t in inputs:
         c0 = clock()
-        _empty(s, P, trk, t)
-        empty.append(clock() - c0)
+        empty(s, P, trk, t)
+        empty_ns.append(clock() - c0)
         c0 = clock()
         call["sanitise"](s, P, trk)
         c1 = clock()
@@ -110,7 +119,7 @@ def stage_profile(frames: list[Frame]) -> None:
             c3 = clock()
             if flagged:
                 call["attribute"](s, t)
-                if K.point_repair(s):              # counted with attribute
+                if point_repair(s):                # counted with attribute
                     call["measured_torques"](s, judged)
             c4 = clock()
             call["learn"](s, t, judged)
@@ -129,14 +138,14 @@ def stage_profile(frames: list[Frame]) -> None:
         staged.append(body.out[0].copy())
     pipe, body = calibrated()
     for (P, trk, t), want in zip(inputs, staged):
-        K.step(body.kernel, P, trk, t)
+        step(body.kernel, P, trk, t)
         assert np.array_equal(body.out[0], want), "the stages run here are not the compiled step's"
     n = len(inputs)
 
     def mean(ns):       # of the calls, less the slowest 2% (preempted by the machine's other work)
         ns = np.sort(ns)[:max(1, int(len(ns) * 0.98))]
         return float(ns.mean()) * 1e-3
-    overhead = float(np.median(empty)) * 1e-3
+    overhead = float(np.median(empty_ns)) * 1e-3
     print(f"stages of the online step, us per body-frame, the slowest 2% of calls left out (an empty call, "
           f"{overhead:.2f} us, taken off each):")
     total = 0.0

@@ -14,9 +14,10 @@ Safe by construction:
 - a borrowed array may become a plain one (its null meminfo makes the counts no-ops, as before), but a
   plain array never becomes a borrowed one: that cast is refused when the code is compiled, so no counted
   array can lose its counts;
-- from Python (a compiled function's own wrapper, e.g. the calibration's call of `jumps.jump_step`) an
-  argument is borrowed from the caller's object for the call (unboxed as numba does, its reference
-  released after the call); one returned to Python is copied into an array of its own.
+- from Python (a compiled function's own wrapper: the online step's frame arrays, the calibration's call
+  of `jumps.jump_step`) an argument is borrowed from the caller's object, which outlives the call (no
+  meminfo made for it, which also makes the call cheaper); one returned to Python is that object, or else
+  a copy of its own.
 Only `online_state.kernel_type()` (and the types stage_call's tables derive from it) makes these, so
 ordinary numba code never sees one.
 """
@@ -24,10 +25,11 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from llvmlite import ir
 from numba.core import cgutils, types
 from numba.core.datamodel import models
 from numba.core.errors import NumbaError
-from numba.core.extending import box, intrinsic, lower_cast, register_model, unbox
+from numba.core.extending import NativeValue, box, intrinsic, lower_cast, register_model, unbox
 from numba.core.imputils import impl_ret_borrowed
 from numba.np import numpy_support
 
@@ -78,15 +80,20 @@ def _to_borrowed(context, builder, fromty, toty, val):
 
 @unbox(BorrowedArray)
 def _unbox(typ, obj, c):
-    # as numba unboxes an array (its meminfo holds a reference to obj), that reference released after the
-    # call: the array is borrowed from the caller's argument, which outlives the call
-    plain = typ.plain
-    native = c.unbox(plain, obj)
-    value = native.value
-
-    def cleanup():
-        c.context.nrt.decref(c.builder, plain, value)
-    return native.__class__(value, is_error=native.is_error, cleanup=cleanup)
+    # borrowed from the caller's argument, which outlives the call: the array's struct filled from the
+    # Python object with no meminfo (numba's own adaptor for code without its runtime), so no allocation
+    # and no reference, where numba's unboxing makes a meminfo holding a reference and frees it after
+    native = c.context.make_array(typ)(c.context, c.builder)
+    adapt = cgutils.get_or_insert_function(c.builder.module, ir.FunctionType(ir.IntType(32), [c.pyapi.pyobj,
+                                                                                         c.pyapi.voidptr]),
+                                           "numba_adapt_ndarray")
+    failed = cgutils.is_not_null(c.builder, c.builder.call(adapt, (obj, c.builder.bitcast(native._getpointer(),
+                                                                                         c.pyapi.voidptr))))
+    itemsize = native.itemsize.type(numpy_support.as_dtype(typ.dtype).itemsize)
+    failed = c.builder.or_(failed, c.builder.icmp_unsigned("!=", native.itemsize, itemsize))
+    with c.builder.if_then(failed, likely=False):
+        c.pyapi.err_set_string("PyExc_TypeError", f"can't unbox a borrowed {typ} from this object")
+    return NativeValue(native._getvalue(), is_error=failed)
 
 
 @box(BorrowedArray)

@@ -16,6 +16,7 @@ from .frames import (CAUSE_ACCEL, CAUSE_MISSING, CAUSE_OFFSET, HELD, INFERRED, I
 from . import gravity as grav
 from . import kernels
 from . import online_step as K
+from . import stage_call
 from .detector import depth, subtree_mask
 from .extremities import calibration_rejects, extremity_plan, initial_offsets, initial_spread
 from .occlusion import limb_plan
@@ -92,7 +93,7 @@ def _entry_point(kernel: BodyKernel):
     """online_step.step compiled (or loaded from the cache) for a body's kernel and the frame arrays
     BodyState.step passes, as its bare entry point: calling it skips the dispatcher's resolution of the
     argument types (about 0.7 us of a step), which is safe because those types are fixed here."""
-    sig = (numba.typeof(kernel), numba.float64[:, ::1], numba.uint8[::1], numba.float64)
+    sig = (numba.typeof(kernel), stage_call._P, stage_call._TRK, numba.float64)     # the arrays borrowed
     if sig not in K.step.overloads:
         K.step.compile(sig)
     return K.step.overloads[sig].entry_point

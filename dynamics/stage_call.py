@@ -31,7 +31,9 @@ from numba.extending import intrinsic
 
 from .borrowed import borrowed
 
-_P, _TRK, _F8, _B1, _I8 = numba.float64[:, ::1], numba.uint8[::1], numba.float64, numba.boolean, numba.int64
+# the frame's positions and tracking states, borrowed from BodyState.step's arrays (dynamics.borrowed)
+_P, _TRK = borrowed(numba.float64[:, ::1]), borrowed(numba.uint8[::1])
+_F8, _B1, _I8 = numba.float64, numba.boolean, numba.int64
 
 # the stages of online_step called through a pointer (by the step; the occlusion stage by measure):
 # name -> (argument types after the kernel, return type).

@@ -38,7 +38,7 @@ from .orientation import orient_frame
 # progress(group number from 1, number of groups, group name, seconds it took or None when it starts)
 Progress = Callable[[int, int, str, "float | None"], None]
 
-_P, _TRK, _F8, _B1 = numba.float64[:, ::1], numba.uint8[::1], numba.float64, numba.boolean
+_P, _TRK, _F8, _B1 = stage_call._P, stage_call._TRK, numba.float64, numba.boolean
 GROUPS = ("body model", "inverse kinematics", "inverse dynamics", "detector", "forward dynamics", "publishing",
           "online step")
 POLL = 0.01     # s between looks at the other process's progress
