@@ -95,10 +95,8 @@ class CorrectedBody:
         says, each array made (a view of its block) when first read. The online pipeline publishes its
         bodies so, with one copy per block and frame instead of one per array (a numpy array costs about
         150 ns to make), and the protocol's encoder takes the blocks' bytes as they are (`blocks`)."""
-        b = _new(_PackedBody)
-        _set(b, "id", body_id)
-        _set(b, "track", track)
-        _set(b, "_packed", (f32, u8, where))
+        b = _PackedInit(body_id, track, (f32, u8, where))
+        b.__class__ = _PackedBody
         return b
 
     def blocks(self) -> tuple[np.ndarray, np.ndarray, PackedLayout] | None:
@@ -107,7 +105,7 @@ class CorrectedBody:
         return self._packed
 
 
-_new, _set = object.__new__, object.__setattr__
+_set = object.__setattr__
 
 
 class _PackedBody(CorrectedBody):
@@ -132,6 +130,19 @@ class _PackedBody(CorrectedBody):
                 getattr(self, part)
             _set(self, "_packed", None)
         _set(self, name, value)
+
+
+class _PackedInit(CorrectedBody):
+    """How CorrectedBody.packed builds a _PackedBody (the same slots, the class switched after): its
+    fields stored by plain attribute stores, where _PackedBody's own __setattr__ (or object.__setattr__, a
+    call each) made it about 0.9 us instead of 0.4 (loaded machine)."""
+
+    __slots__ = ()
+
+    def __init__(self, body_id: int, track, packed: tuple):
+        self.id = body_id
+        self.track = track
+        self._packed = packed
 
 
 class PackedLayout:
