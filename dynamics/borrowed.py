@@ -4,7 +4,7 @@ The body kernel's fields (dynamics.online_state) are arrays that the Python `Bod
 kernel's whole life; the compiled step only borrows them (their meminfo is null). numba still counts a
 plain array wherever it is read from a struct, passed to a function, or held in a variable across a call:
 a call of `NRT_incref` and one of `NRT_decref` each time, which return at once on the null meminfo but
-cost their call (893 a frame in the online step, about 1.2 us, measured on main 01b4df0). A
+cost their call (947 a frame in the online step on main e230baa, about 1.2 us; 41 with this type). A
 `BorrowedArray` is a `types.Array` in every respect (typing, indexing, layout, the data it holds) but
 its data model lists no meminfo, so numba emits no count for it at all.
 

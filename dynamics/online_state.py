@@ -258,8 +258,9 @@ class BodyKernel(structref.StructRefProxy):
     with a handful of arguments instead of one per array (each costs about 60 ns). Build it with
     `allocate`.
 
-    The kernel's fields borrow the arrays (no reference counts of their own): this object holds them, and
-    it is the only way to the kernel, so they live as long as anything can use them."""
+    The kernel's fields borrow the arrays (no reference counts of their own, dynamics.borrowed): this
+    object holds them, and it is the only way to the kernel, so they live as long as anything can use
+    them."""
 
     __slots__ = ("_arrays",)
 
@@ -289,7 +290,8 @@ def _borrowing_kernel(typingctx, addresses, shapes):
     shapes[k, :ndim], built in straight-line LLVM code. numba's own constructor (structref.define_proxy)
     types and lowers one attribute store per field and takes the arrays as arguments, whose unboxing
     alone is seconds of compiling for 174 fields; this compiles in a fraction of a second. The fields
-    hold no reference (a null meminfo): their owner keeps them alive (BodyKernel)."""
+    hold no reference (a null meminfo) and are of a type numba never counts (dynamics.borrowed): their
+    owner keeps them alive (BodyKernel)."""
     inst = kernel_type()
 
     def codegen(context, builder, sig, args):
@@ -331,7 +333,8 @@ def _new_body_kernel(addresses, shapes):
 @functools.cache
 def kernel_type() -> BodyKernelType:
     """The numba type of every body's kernel, from the table alone (GIVEN fields read-only, all arrays
-    C-contiguous, as `allocate` makes them): what the online step is compiled for, before any body exists.
+    C-contiguous, as `allocate` makes them, and borrowed: dynamics.borrowed, so that reading a field or
+    passing it on emits no reference counts): what the online step is compiled for, before any body exists.
     Built once (2 ms of building 150 field types: stage_call.addresses asks for it per stage, per body)."""
     return BodyKernelType([(f.name, BorrowedArray(numba.from_dtype(f.dtype), len(f.shape), "C",
                                                   readonly=f.role == GIVEN)) for f in FIELDS])
