@@ -89,6 +89,8 @@ RADIAL = 4.0          # ... and along it this many noise scales (a Gaussian's tw
 SHORT = 0.15          # m: shorter bones weigh as this in a joint's interpolation
 RETURN = 0.02         # m: a departure that brings the joint's bones this much nearer their lengths came back
 PLATEAU = 0.5         # a repeated blame must hold its departure within this share of the last one
+HOLD = 4.0            # ... and its own departure within this many own noise scales of the last frame's shift
+SHARE = 0.2           # ... or within this share of that shift (a put-back's own error leaks into it)
 THETA = 0.2            # the prediction's fading memory per frame (module docstring)
 GAIN_X, GAIN_V = 1.0 - THETA ** 2, (1.0 - THETA) ** 2    # its position and velocity gains
 MAX_NEIGHBOURS = 4
@@ -246,7 +248,7 @@ class CalibrationJumps:
         J = layout.n_joints
         self.layout, self.alpha, self.floor, self.frames = layout, float(alpha), float(floor), float(frames)
         self.run = np.zeros(J, np.int64)         # kept between frames and handed to the kernel (jump_step)
-        self.e_last = np.zeros((J, 3))
+        self.e_last = np.zeros((J, 6))
         self._scratch = (np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 2)), np.zeros(J),
                          np.zeros((J, MAX_NEIGHBOURS + 1)), np.zeros(J), np.zeros(J, np.bool_))
         self.jumped = np.zeros(J, np.bool_)
@@ -509,11 +511,29 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
             if d2 > PLATEAU * PLATEAU * l2:
                 best = False
                 run[k] = frames
+        if best and run[k] > 0:
+            # which explains the measurement: the offset held (a spike goes on: its own departure rho is
+            # the last frame's shift s again) or not, along s beyond HOLD of its own noise scales: short of
+            # it, the measurement came back (taken, its accepted course goes on); beyond it, the measurement
+            # went on from where it was measured, as the body does after a burst (taken, and its history
+            # starts again from its measured track: the last frame's measurement, then this one)
+            s0, s1, s2 = e_last[k, 3] - hist[1, k, 0], e_last[k, 4] - hist[1, k, 1], e_last[k, 5] - hist[1, k, 2]
+            n2 = s0 * s0 + s1 * s1 + s2 * s2
+            if n2 > 0.0:
+                x = (rho[k, 0] * s0 + rho[k, 1] * s1 + rho[k, 2] * s2) / n2 - 1.0
+                z = min(Z_MAX, max(Z_MIN, P[k, 0] * ray[k, 0] + P[k, 1] * ray[k, 1] + P[k, 2] * ray[k, 2])) / Z_REF
+                z2 = z * z * scale2[k, 2]
+                if x * x > SHARE * SHARE and \
+                        _r2(x * s0, x * s1, x * s2, ray[k, 0], ray[k, 1], ray[k, 2], z2 * z * z, z2) > HOLD * HOLD:
+                    best = False
+                    if x > 0.0:
+                        run[k] = -1
         if best:
             run[k] += 1
             jumped[k] = run[k] <= frames
             for j in range(3):
                 e_last[k, j] = e[k, j]
+                e_last[k, 3 + j] = P[k, j]
         elif run[k] > 0:
             run[k] = frames + 1 if run[k] >= frames else 0
         any_jump = any_jump or jumped[k]
@@ -564,12 +584,12 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
     for k in range(J):
         if ok[k]:
             for j in range(3):
-                hist[0, k, j] = hist[1, k, j]
+                hist[0, k, j] = e_last[k, 3 + j] if run[k] < 0 else hist[1, k, j]
                 hist[1, k, j] = P[k, j]
-            have[k] = 1 if run[k] > frames else min(have[k] + 1, 3)
+            have[k] = 1 if run[k] > frames else (2 if run[k] < 0 else min(have[k] + 1, 3))
         else:
             have[k] = 0
-        if run[k] > frames:
+        if run[k] > frames or run[k] < 0:
             run[k] = 0
     return any_jump
 
@@ -585,7 +605,7 @@ def jumps_recording(P, OK, T, nbr, nbw, nlen, alpha, floor, frames, JUMPED, DEPA
     have = np.zeros(J, np.int64)
     scale2 = np.full((J, 4), S_PRIOR * S_PRIOR)
     run = np.zeros(J, np.int64)
-    e_last = np.zeros((J, 3))
+    e_last = np.zeros((J, 6))
     rho, e, ray = np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3))
     thr, r2, lr2, gain = np.zeros((J, 2)), np.zeros(J), np.zeros((J, MAX_NEIGHBOURS + 1)), np.zeros(J)
     judged = np.zeros(J, np.bool_)

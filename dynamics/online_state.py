@@ -125,7 +125,7 @@ FIELDS = (
           "its neighbours'"),
     Field("jump_swp", ("J",), B1, STATE, "the legs' un-swapping of the last frame"),
     Field("jump_run", ("J",), I8, STATE, "frames in a row the joint was blamed for a jump"),
-    Field("jump_e_last", ("J", 3), F8, STATE, "departure at the joint's last blamed frame"),
+    Field("jump_e_last", ("J", 6), F8, STATE, "departure and measurement at the joint's last blamed frame"),
     Field("jump_rho", ("J", 3), F8, SCRATCH, "departure from the predicted position"),
     Field("jump_e", ("J", 3), F8, SCRATCH, "departure from the neighbours' interpolation"),
     Field("jump_ray", ("J", 3), F8, SCRATCH, "unit ray from the sensor"),
