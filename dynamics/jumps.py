@@ -533,7 +533,6 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
             jumped[k] = run[k] <= frames
             for j in range(3):
                 e_last[k, j] = e[k, j]
-                e_last[k, 3 + j] = P[k, j]
         elif run[k] > 0:
             run[k] = frames + 1 if run[k] >= frames else 0
         any_jump = any_jump or jumped[k]
@@ -576,7 +575,8 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
         if jumped[k]:
             beta = min(1.0, max(0.0, 0.5 * (scale2[k, 2] + scale2[k, 3] - scale2[k, 0]) / scale2[k, 3]))
             for j in range(3):
-                e[k, j] = rho[k, j] + beta * (e[k, j] - rho[k, j])
+                e[k, j] = e_last[k, 3 + j] - hist[1, k, j] if run[k] > 1 else rho[k, j] + beta * (e[k, j] - rho[k, j])
+                e_last[k, 3 + j] = P[k, j]
                 P[k, j] -= e[k, j]
     # the accepted positions become the history; a joint taken again after a run of blame starts afresh
     # (its accepted velocity was the repair's, not the measurement's)
