@@ -571,11 +571,20 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
     # its neighbours move (a shoulder beside a waving elbow: rho small, e as large as n) is put where
     # its course takes it, not moved by their motion; one that moves with its chain (e small) where the
     # chain takes it
+    any_jump = False
     for k in range(J):
         if jumped[k]:
             beta = min(1.0, max(0.0, 0.5 * (scale2[k, 2] + scale2[k, 3] - scale2[k, 0]) / scale2[k, 3]))
             for j in range(3):
                 e[k, j] = e_last[k, 3 + j] - hist[1, k, j] if run[k] > 1 else rho[k, j] + beta * (e[k, j] - rho[k, j])
+            # ... unless that moves it by less than a jump must reach to matter (`floor`): its own course
+            # (beta near 0) explains the measurement as well, within its noise
+            if e[k, 0] * e[k, 0] + e[k, 1] * e[k, 1] + e[k, 2] * e[k, 2] < floor * floor:
+                jumped[k] = False
+                run[k] = 0
+                continue
+            any_jump = True
+            for j in range(3):
                 e_last[k, 3 + j] = P[k, j]
                 P[k, j] -= e[k, j]
     # the accepted positions become the history; a joint taken again after a run of blame starts afresh
