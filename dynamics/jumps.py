@@ -60,10 +60,20 @@ moving with its chain (a wrist, e small) goes where the chain takes it; one keep
 its neighbours move (a shoulder beside a waving elbow: rho small, e as large as n) is not moved by their
 motion (P - e put such a shoulder 31 mm off where it was measured 2 mm off the frames either side). That
 position is the accepted one the next frame is judged against, so a spike of several frames stays caught
-and its return is not. A jump holds its offset until
-it snaps back: blame whose departure changes by more than PLATEAU of itself from one frame to the next,
-or goes on for more than `frames` frames in a row, is the measurement moving on: it is taken again (and
-judged afresh from two frames of its own). Sensor tracking states are not used. One frame at a time,
+and its return is not; a put-back by less than `floor` is not made (the joint's own course explains the
+measurement as well). A jump holds its offset until it snaps back, and a repeated put-back publishes the
+measurement less the last frame's shift s (the offset held), not a fresh estimate from a history the
+first put-back entered. It ends when the evidence ends: blame whose departure changes by more than
+PLATEAU of itself from one frame to the next, or goes on for more than `frames` frames in a row, is the
+measurement moving on: it is taken again (and judged afresh from two frames of its own); and after a
+put-back the measurement is asked which of three explains it: the offset held (its own departure rho is
+s again: a spike goes on), it came back (rho toward 0: its accepted course) or it went on from where it
+was measured (rho beyond s: the body's burst, which a sensor shows as a step that carries on, the
+joint's own raw track). Held within HOLD own noise scales (the running scale of rho) or SHARE of s along
+s, the put-back goes on; short of that it is taken and its accepted course goes on; beyond it it is
+taken and its history starts again from its own raw track (the last blamed frame's measurement, then
+this one). A held spike keeps rho = s to 0.88-1.22 of s (1st-99th percentile on the sweep's tune half);
+the clean real wave's bursts went on by 1.2-1.4 or came back to 0.3-0.6. Sensor tracking states are not used. One frame at a time,
 causal (frame t is decided when it arrives); offline runs the same step over a recording. Online, a body's
 calibration frames are judged too (CalibrationJumps), and the kernel starts from their history and noise
 (initial_state), so a person who just stepped in is protected from the first judged frame.

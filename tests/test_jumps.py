@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from physkel.drivers.files import read_recording
-from physkel.dynamics.frames import REPAIRED, Body, Frame, Recording
+from physkel.dynamics.frames import CAUSE_ACCEL, REPAIRED, Body, Frame, Recording
 from physkel.dynamics.layouts import KINECT_V2
 from physkel.dynamics.offline import Settings, correct_recording
 from physkel.dynamics.online import OnlineSettings, Pipeline
@@ -296,18 +296,19 @@ WAVE = Path(__file__).resolve().parents[1] / "service/samples/Ges01_wavehand.csv
 
 def _wave_repairs():
     """The clean real wave (Kinect v2, nothing injected) online: [(frame, joint, raw's and the output's
-    distance from the midpoint of the measurements of the frames either side, m)] for every repaired
-    frame-joint with a frame on both sides."""
+    distance from the midpoint of the measurements of the frames either side, m, and the cause bits)] for
+    every repaired frame-joint with a frame on both sides."""
     rec = read_recording(WAVE)
     P = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
     out = Pipeline(OnlineSettings(), rec.layout).run(rec)
     O = np.stack([f.bodies[0].joints for f in out]).astype(np.float64)
     repaired = np.stack([f.bodies[0].state for f in out]) == REPAIRED
+    cause = np.stack([f.bodies[0].cause for f in out])
     mid = np.full_like(P, np.nan)
     mid[1:-1] = 0.5 * (P[:-2] + P[2:])
     repaired[[0, -1]] = False
-    return [(t, k, float(np.linalg.norm(P[t, k] - mid[t, k])), float(np.linalg.norm(O[t, k] - mid[t, k])))
-            for t, k in zip(*np.nonzero(repaired))]
+    return [(t, k, float(np.linalg.norm(P[t, k] - mid[t, k])), float(np.linalg.norm(O[t, k] - mid[t, k])),
+             int(cause[t, k])) for t, k in zip(*np.nonzero(repaired))]
 
 
 def test_a_joint_that_keeps_its_course_beside_a_waving_arm_is_not_moved_by_the_arm():
@@ -317,15 +318,34 @@ def test_a_joint_that_keeps_its_course_beside_a_waving_arm_is_not_moved_by_the_a
     neighbours' by how well each has followed it on clean frames (dynamics.jumps)."""
     reps = _wave_repairs()
     shoulder = KINECT_V2.index("ShoulderRight")
-    worse = [(t, KINECT_V2.names[k], round(1000 * r), round(1000 * o)) for t, k, r, o in reps if o > r + 0.001]
-    # measured: 31 repairs (main 4fecd11: 33), 19 end farther than raw from the midpoint (main 23), at
-    # most 61 mm from it (main 68: a hand put back by its neighbours' motion); the shoulder's at most
-    # 10.5 mm (main 31). What stays: runs that hold a 2-6 cm offset of the head or a knee for 2-3 frames
-    # (a relative step that holds, as a held spike's does: docs/accuracy.md, branch clean5)
-    assert len(reps) <= 31, len(reps)
-    assert len(worse) <= 20, worse
-    assert max(o for _, _, _, o in reps) <= 0.065
-    assert max(o for _, k, _, o in reps if k == shoulder) <= 0.015
+    worse = [(t, KINECT_V2.names[k], round(1000 * r), round(1000 * o)) for t, k, r, o, _ in reps if o > r + 0.001]
+    # measured: 18 repairs (main b740130: 31), 9 end farther than raw from the midpoint (main 19), at
+    # most 59 mm from it (main 61); the shoulder's at most 10 mm (main 10.5: it is flagged by its bone's
+    # stretch there, twice, not put back by the jump test: a put-back by less than the jump floor is not
+    # made). What stays: first blamed frames of a real burst (docs/accuracy.md, branch clean6), a thumb
+    assert len(reps) <= 20, len(reps)
+    assert len(worse) <= 10, worse
+    assert max(o for _, _, _, o, _ in reps) <= 0.062
+    assert max(o for _, k, _, o, _ in reps if k == shoulder) <= 0.015
+
+
+def test_a_put_back_ends_on_the_real_wave_when_the_measurement_goes_on_from_where_it_was_measured():
+    """The real wave: the head steps 5 cm in frame 63 (the neck beside it does not) and moves on from
+    there (18 mm, then 7); the ankle, a knee and the head elsewhere make a step that a frame later is
+    taken back. A put-back held its offset for 2-3 frames, 18-55 mm off the midpoint of the frames either
+    side where raw was 1-6 mm: it entered the history, so the clean measurement that followed looked like
+    a held spike. A repeated put-back now holds only while the measurement keeps the last frame's shift
+    (dynamics.jumps): the run ends at its second frame."""
+    reps = _wave_repairs()
+    jump = {(t, k): (r, o) for t, k, r, o, c in reps if c & CAUSE_ACCEL}
+    held = {(t, k): v for (t, k), v in jump.items() if (t - 1, k) in jump}
+    head = KINECT_V2.index("Head")
+    assert (63, head) in jump and (64, head) not in jump and (65, head) not in jump
+    # measured: 1 repeated put-back (the wrist at 63, beside the waving hand: its own noise is 2 cm
+    # there), main b740130: 8, 7 of them farther than raw from the midpoint (the worst 60.6 mm, raw 28)
+    assert len(held) <= 1, held
+    worse_by = [o - r for r, o in held.values()]
+    assert max(worse_by, default=0.0) <= 0.045, held
 
 
 def test_spikes_on_the_walk_are_still_put_back_near_the_truth():
@@ -345,8 +365,9 @@ def test_spikes_on_the_walk_are_still_put_back_near_the_truth():
                 raw.append(np.linalg.norm(P[t, k] - truth[t, k]))
     err, raw = np.array(err), np.array(raw)
     assert len(err) >= 60
-    # measured: 97 caught spike frames put back 11.5 mm from the truth (median; 90th percentile 25.6 mm,
-    # worst 40.2), all nearer than the spike (raw 114 mm); main: 99 frames, 14.4 / 28.3 / 56.8 mm
-    assert np.median(err) <= 0.013, np.median(err)
-    assert err.max() <= 0.045, err.max()
+    # measured: 97 caught spike frames put back 9.1 mm from the truth (median; 90th percentile 20.6 mm,
+    # worst 31.0: a repeated put-back holds the last frame's shift), all nearer than the spike (raw 114
+    # mm); main b740130: 11.5 / 25.6 / 40.2 mm
+    assert np.median(err) <= 0.011, np.median(err)
+    assert err.max() <= 0.035, err.max()
     assert np.all(err < raw)
