@@ -72,11 +72,12 @@ was measured (rho beyond s: the body's burst, which a sensor shows as a step tha
 joint's own raw track). Held within HOLD own noise scales (the running scale of rho) or SHARE of s along
 s, the put-back goes on; short of that it is taken and its accepted course goes on; beyond it it is
 taken and its history starts again from its own raw track (the last blamed frame's measurement, then
-this one). A held spike keeps rho = s to 0.88-1.22 of s (1st-99th percentile on the sweep's tune half);
-the clean real wave's bursts went on by 1.2-1.4 or came back to 0.3-0.6. Sensor tracking states are not used. One frame at a time,
-causal (frame t is decided when it arrives); offline runs the same step over a recording. Online, a body's
-calibration frames are judged too (CalibrationJumps), and the kernel starts from their history and noise
-(initial_state), so a person who just stepped in is protected from the first judged frame.
+this one). A held spike keeps rho . s / |s|^2 within 0.88-1.22 (1st-99th percentile on the sweep's tune
+half); the clean real wave's bursts went on to 1.2-1.4 or came back to 0.3-0.6. Sensor tracking states
+are not used. One frame at a time, causal (frame t is decided when it arrives); offline runs the same
+step over a recording. Online, a body's calibration frames are judged too (CalibrationJumps), and the
+kernel starts from their history and noise (initial_state), so a person who just stepped in is protected
+from the first judged frame.
 """
 import numpy as np
 from numba import njit
