@@ -60,13 +60,24 @@ moving with its chain (a wrist, e small) goes where the chain takes it; one keep
 its neighbours move (a shoulder beside a waving elbow: rho small, e as large as n) is not moved by their
 motion (P - e put such a shoulder 31 mm off where it was measured 2 mm off the frames either side). That
 position is the accepted one the next frame is judged against, so a spike of several frames stays caught
-and its return is not. A jump holds its offset until
-it snaps back: blame whose departure changes by more than PLATEAU of itself from one frame to the next,
-or goes on for more than `frames` frames in a row, is the measurement moving on: it is taken again (and
-judged afresh from two frames of its own). Sensor tracking states are not used. One frame at a time,
-causal (frame t is decided when it arrives); offline runs the same step over a recording. Online, a body's
-calibration frames are judged too (CalibrationJumps), and the kernel starts from their history and noise
-(initial_state), so a person who just stepped in is protected from the first judged frame.
+and its return is not; a put-back by less than `floor` is not made (the joint's own course explains the
+measurement as well). A jump holds its offset until it snaps back, and a repeated put-back publishes the
+measurement less the last frame's shift s (the offset held), not a fresh estimate from a history the
+first put-back entered. It ends when the evidence ends: blame whose departure changes by more than
+PLATEAU of itself from one frame to the next, or goes on for more than `frames` frames in a row, is the
+measurement moving on: it is taken again (and judged afresh from two frames of its own); and after a
+put-back the measurement is asked which of three explains it: the offset held (its own departure rho is
+s again: a spike goes on), it came back (rho toward 0: its accepted course) or it went on from where it
+was measured (rho beyond s: the body's burst, which a sensor shows as a step that carries on, the
+joint's own raw track). Held within HOLD own noise scales (the running scale of rho) or SHARE of s along
+s, the put-back goes on; short of that it is taken and its accepted course goes on; beyond it it is
+taken and its history starts again from its own raw track (the last blamed frame's measurement, then
+this one). A held spike keeps rho . s / |s|^2 within 0.88-1.22 (1st-99th percentile on the sweep's tune
+half); the clean real wave's bursts went on to 1.2-1.4 or came back to 0.3-0.6. Sensor tracking states
+are not used. One frame at a time, causal (frame t is decided when it arrives); offline runs the same
+step over a recording. Online, a body's calibration frames are judged too (CalibrationJumps), and the
+kernel starts from their history and noise (initial_state), so a person who just stepped in is protected
+from the first judged frame.
 """
 import functools
 
@@ -91,6 +102,8 @@ RADIAL = 4.0          # ... and along it this many noise scales (a Gaussian's tw
 SHORT = 0.15          # m: shorter bones weigh as this in a joint's interpolation
 RETURN = 0.02         # m: a departure that brings the joint's bones this much nearer their lengths came back
 PLATEAU = 0.5         # a repeated blame must hold its departure within this share of the last one
+HOLD = 4.0            # ... and its own departure within this many own noise scales of the last frame's shift
+SHARE = 0.2           # ... or within this share of that shift (a put-back's own error leaks into it)
 THETA = 0.2            # the prediction's fading memory per frame (module docstring)
 GAIN_X, GAIN_V = 1.0 - THETA ** 2, (1.0 - THETA) ** 2    # its position and velocity gains
 MAX_NEIGHBOURS = 4
@@ -248,7 +261,7 @@ class CalibrationJumps:
         J = layout.n_joints
         self.layout, self.alpha, self.floor, self.frames = layout, float(alpha), float(floor), float(frames)
         self.run = np.zeros(J, np.int64)         # kept between frames and handed to the kernel (jump_step)
-        self.e_last = np.zeros((J, 3))
+        self.e_last = np.zeros((J, 6))
         self._scratch = (np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 2)), np.zeros(J),
                          np.zeros((J, MAX_NEIGHBOURS + 1)), np.zeros(J), np.zeros(J, np.bool_))
         self.jumped = np.zeros(J, np.bool_)
@@ -521,6 +534,23 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
             if d2 > PLATEAU * PLATEAU * l2:
                 best = False
                 run[k] = frames
+        if best and run[k] > 0:
+            # which explains the measurement: the offset held (a spike goes on: its own departure rho is
+            # the last frame's shift s again) or not, along s beyond HOLD of its own noise scales: short of
+            # it, the measurement came back (taken, its accepted course goes on); beyond it, the measurement
+            # went on from where it was measured, as the body does after a burst (taken, and its history
+            # starts again from its measured track: the last frame's measurement, then this one)
+            s0, s1, s2 = e_last[k, 3] - hist[1, k, 0], e_last[k, 4] - hist[1, k, 1], e_last[k, 5] - hist[1, k, 2]
+            n2 = s0 * s0 + s1 * s1 + s2 * s2
+            if n2 > 0.0:
+                x = (rho[k, 0] * s0 + rho[k, 1] * s1 + rho[k, 2] * s2) / n2 - 1.0
+                z = min(Z_MAX, max(Z_MIN, P[k, 0] * ray[k, 0] + P[k, 1] * ray[k, 1] + P[k, 2] * ray[k, 2])) / Z_REF
+                z2 = z * z * scale2[k, 2]
+                if x * x > SHARE * SHARE and \
+                        _r2(x * s0, x * s1, x * s2, ray[k, 0], ray[k, 1], ray[k, 2], z2 * z * z, z2) > HOLD * HOLD:
+                    best = False
+                    if x > 0.0:
+                        run[k] = -1
         if best:
             run[k] += 1
             jumped[k] = run[k] <= frames
@@ -564,11 +594,21 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
     # its neighbours move (a shoulder beside a waving elbow: rho small, e as large as n) is put where
     # its course takes it, not moved by their motion; one that moves with its chain (e small) where the
     # chain takes it
+    any_jump = False
     for k in range(J):
         if jumped[k]:
             beta = min(1.0, max(0.0, 0.5 * (scale2[k, 2] + scale2[k, 3] - scale2[k, 0]) / scale2[k, 3]))
             for j in range(3):
-                e[k, j] = rho[k, j] + beta * (e[k, j] - rho[k, j])
+                e[k, j] = e_last[k, 3 + j] - hist[1, k, j] if run[k] > 1 else rho[k, j] + beta * (e[k, j] - rho[k, j])
+            # ... unless that moves it by less than a jump must reach to matter (`floor`): its own course
+            # (beta near 0) explains the measurement as well, within its noise
+            if e[k, 0] * e[k, 0] + e[k, 1] * e[k, 1] + e[k, 2] * e[k, 2] < floor * floor:
+                jumped[k] = False
+                run[k] = 0
+                continue
+            any_jump = True
+            for j in range(3):
+                e_last[k, 3 + j] = P[k, j]
                 P[k, j] -= e[k, j]
     # the accepted positions become the history; a joint taken again after a run of blame starts afresh
     # (its accepted velocity was the repair's, not the measurement's)
@@ -576,12 +616,12 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
     for k in range(J):
         if ok[k]:
             for j in range(3):
-                hist[0, k, j] = hist[1, k, j]
+                hist[0, k, j] = e_last[k, 3 + j] if run[k] < 0 else hist[1, k, j]
                 hist[1, k, j] = P[k, j]
-            have[k] = 1 if run[k] > frames else min(have[k] + 1, 3)
+            have[k] = 1 if run[k] > frames else (2 if run[k] < 0 else min(have[k] + 1, 3))
         else:
             have[k] = 0
-        if run[k] > frames:
+        if run[k] > frames or run[k] < 0:
             run[k] = 0
     return any_jump
 
@@ -597,7 +637,7 @@ def jumps_recording(P, OK, T, nbr, nbw, nlen, alpha, floor, frames, JUMPED, DEPA
     have = np.zeros(J, np.int64)
     scale2 = np.full((J, 4), S_PRIOR * S_PRIOR)
     run = np.zeros(J, np.int64)
-    e_last = np.zeros((J, 3))
+    e_last = np.zeros((J, 6))
     rho, e, ray = np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3))
     thr, r2, lr2, gain = np.zeros((J, 2)), np.zeros(J), np.zeros((J, MAX_NEIGHBOURS + 1)), np.zeros(J)
     judged = np.zeros(J, np.bool_)
