@@ -68,10 +68,12 @@ def predict_only(case, settings, events):
               sh_fast_var=np.zeros(L), on=np.zeros(L, np.bool_), kind=np.zeros(L, np.int64), t0=np.zeros(L),
               latched=np.zeros(L, np.bool_),
               quiet=np.zeros(L, np.int64), was=np.zeros(L, np.bool_), mean=z3(), vel=z3(), last=z3(),
-              tlast=np.zeros(L), seen=np.zeros(L, np.bool_), cov=z3(), var_o=z3(), var_s=z3(), mean_o=z3())
+              tlast=np.zeros(L), seen=np.zeros(L, np.bool_), cov=z3(), var_o=z3(), var_s=z3(), mean_o=z3(),
+              ring=np.zeros((oc.RING, L, 3 * oc.LIMB_JOINTS)), ring_n=np.zeros(2, np.int64),
+              twin=np.zeros((L, 2, 3 * oc.LIMB_JOINTS)), twin_fit=np.zeros((L, 2)))
     order = ("prev", "prev2", "nprev", "cprev", "frozen_n", "shrunk_n", "noise", "speed", "sh_mean", "sh_var", "sh_w",
              "sh_fast", "sh_fast_var", "on", "kind", "t0", "latched", "quiet", "was", "mean", "vel", "last", "tlast",
-             "seen", "cov", "var_o", "var_s", "mean_o")
+             "seen", "cov", "var_o", "var_s", "mean_o", "ring", "ring_n", "twin", "twin_fit")
     occl, quiet = np.zeros(J, np.uint8), np.zeros(J, np.bool_)
     parents = np.array(KINECT_V2.parents, np.int64)
     lengths = oc.offset_lengths(_offsets(P_all, case.mix.first))

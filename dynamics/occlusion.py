@@ -105,6 +105,9 @@ PARTNER_BOUND = 3.0     # the other limb's say is bounded by this many of this l
 RADIAL_FIT = 0.1        # share of the first bone's length within which pushing a shrunk limb back out fits it,
 RADIAL_SIGMAS = 3.0     # ... plus this many standard deviations of the error the push amplifies
 RADIAL_LEAST = 0.1      # the least measured share of the distal bones' length that is pushed back out
+TWIN_WINDOW = 20        # frames (0.67 s at 30 fps) on which the other limb's lagged mirror image is fitted ...
+TWIN_LAG = 30           # ... at lags of 1 up to this many frames (1 s: half a slow gait cycle or a full arm swing)
+RING = TWIN_WINDOW + TWIN_LAG + 8   # frames of every limb's published offsets kept (8: a freeze's held onset)
 
 
 def limb_plan(layout):
@@ -216,10 +219,87 @@ def _partner_term(dy, cov, var_o, var_s):
 
 
 @njit(cache=True)
+def _axes(P, carrier, pair):
+    """The body's axes at positions P, for limb pair `pair` (0 arms, 1 legs), as nine scalars (rows:
+    lateral, from the right limb's carrier to the left one's; up, from the hips' middle to the shoulders',
+    orthogonal to it; forward, their cross product). Zero where the joints coincide (no data)."""
+    a, b = carrier[2 * pair], carrier[2 * pair + 1]
+    ux, uy, uz = P[a, 0] - P[b, 0], P[a, 1] - P[b, 1], P[a, 2] - P[b, 2]
+    r = np.sqrt(ux * ux + uy * uy + uz * uz)
+    r = 1.0 / r if r > 1e-9 else 0.0
+    ux, uy, uz = ux * r, uy * r, uz * r
+    vx = 0.5 * (P[carrier[0], 0] + P[carrier[1], 0] - P[carrier[2], 0] - P[carrier[3], 0])
+    vy = 0.5 * (P[carrier[0], 1] + P[carrier[1], 1] - P[carrier[2], 1] - P[carrier[3], 1])
+    vz = 0.5 * (P[carrier[0], 2] + P[carrier[1], 2] - P[carrier[2], 2] - P[carrier[3], 2])
+    d = vx * ux + vy * uy + vz * uz
+    vx, vy, vz = vx - d * ux, vy - d * uy, vz - d * uz
+    r = np.sqrt(vx * vx + vy * vy + vz * vz)
+    r = 1.0 / r if r > 1e-9 else 0.0
+    vx, vy, vz = vx * r, vy * r, vz * r
+    return ux, uy, uz, vx, vy, vz, uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+
+
+@njit(cache=True)
+def _twin_fit(i, n, ring, head, count, skip, twin, twin_fit):
+    """At the onset of limb i's occlusion: the lag (1..TWIN_LAG frames) at which the other limb's mirror
+    image (its offsets in the body's axes, the lateral one negated), plus a constant, best matches this
+    limb's own over the TWIN_WINDOW trusted frames before the onset (the newest `skip` frames of the ring
+    are the onset's held ones, left out); twin_fit[i] = (lag, share of this limb's variance it explains,
+    0 without the history), twin[i, 0] the constant, twin[i, 1] the residual at the last trusted frame
+    (the hand-over from it decays as the own prediction's does). Mirror symmetry in a two-handed motion
+    gives a short lag, gait or an arm swing half a cycle."""
+    o = i ^ 1
+    a = head - 1 - skip             # the ring's slot of the last trusted frame (modulo RING)
+    lmax = min(TWIN_LAG, count - skip - TWIN_WINDOW)
+    twin_fit[i, 0] = 0.0
+    twin_fit[i, 1] = 0.0
+    if lmax < 1 or n == 0:
+        return
+    var = 0.0                       # this limb's variance over the window
+    for m in range(n):
+        for j in range(3):
+            s1 = 0.0
+            s2 = 0.0
+            for k in range(TWIN_WINDOW):
+                x = ring[(a - k) % RING, i, 3 * m + j]
+                s1 += x
+                s2 += x * x
+            var += s2 / TWIN_WINDOW - (s1 / TWIN_WINDOW) ** 2
+    best, lag = np.inf, 0
+    for g in range(1, lmax + 1):
+        err = 0.0
+        for m in range(n):
+            for j in range(3):
+                sign = -1.0 if j == 0 else 1.0
+                s1 = 0.0
+                s2 = 0.0
+                for k in range(TWIN_WINDOW):
+                    e = ring[(a - k) % RING, i, 3 * m + j] - sign * ring[(a - k - g) % RING, o, 3 * m + j]
+                    s1 += e
+                    s2 += e * e
+                err += s2 / TWIN_WINDOW - (s1 / TWIN_WINDOW) ** 2
+        if err < best:
+            best, lag = err, g
+    if var <= 1e-12:
+        return
+    for m in range(n):
+        for j in range(3):
+            sign = -1.0 if j == 0 else 1.0
+            s1 = 0.0
+            for k in range(TWIN_WINDOW):
+                s1 += ring[(a - k) % RING, i, 3 * m + j] - sign * ring[(a - k - lag) % RING, o, 3 * m + j]
+            twin[i, 0, 3 * m + j] = s1 / TWIN_WINDOW
+            twin[i, 1, 3 * m + j] = (ring[a % RING, i, 3 * m + j] - sign * ring[(a - lag) % RING, o, 3 * m + j]
+                                     - twin[i, 0, 3 * m + j])
+    twin_fit[i, 0] = lag
+    twin_fit[i, 1] = max(0.0, 1.0 - best / var)
+
+
+@njit(cache=True)
 def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, published, t, dt, horizon, revert,
               carry_time, mean_time, prev, prev2, nprev, cprev, frozen_n, shrunk_n, noise, speed, sh_mean, sh_var,
               sh_w, sh_fast, sh_fast_var, on, kind, t0, latched, quiet, was, mean, vel, last, tlast, seen, cov, var_o,
-              var_s, mean_o, occl, occl_quiet):
+              var_s, mean_o, ring, ring_n, twin, twin_fit, occl, occl_quiet):
     """One frame of every limb (input positions P, usable ok, inferred by the sensor, time t, dt since the
     last frame; `published` still holds the last frame's published joints): the trusted limb's running
     offsets from its carrier learnt from what was published last frame (spikes there already repaired),
@@ -233,6 +313,27 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
     w_noise = 1.0 - np.exp(-dt / NOISE_TIME) if dt > 0 else 0.0
     w_shrink = 1.0 - np.exp(-dt / SHRINK_TIME) if dt > 0 else 0.0
     w_fast = 1.0 - np.exp(-dt / PERSIST_TIME) if dt > 0 else 1.0
+    head = ring_n[0]
+    if dt > 0:
+        # last frame's published offsets of every limb in the body's axes, into the ring (the other limb's
+        # lagged mirror image, below)
+        for pair in range(2):
+            ux, uy, uz, vx, vy, vz, wx, wy, wz = _axes(published, carrier, pair)
+            for i in range(2 * pair, 2 * pair + 2):
+                c = carrier[i]
+                for m in range(limb_joint.shape[1]):
+                    k = limb_joint[i, m]
+                    if k < 0:
+                        continue
+                    x = published[k, 0] - published[c, 0]
+                    y = published[k, 1] - published[c, 1]
+                    z = published[k, 2] - published[c, 2]
+                    ring[head, i, 3 * m + 0] = ux * x + uy * y + uz * z
+                    ring[head, i, 3 * m + 1] = vx * x + vy * y + vz * z
+                    ring[head, i, 3 * m + 2] = wx * x + wy * y + wz * z
+        head = (head + 1) % RING
+        ring_n[0] = head
+        ring_n[1] = min(ring_n[1] + 1, RING)
     for i in range(carrier.shape[0]):
         c = carrier[i]
         n = 0
@@ -402,16 +503,34 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
             if kind[i] == 2 and _push_out(i, carrier, limb_joint, lparent, bone_length, P, ok, 1.0 - shrink, sigma,
                                           first, np.int64(n), occl, np.bool_(True)):
                 n = 0                       # pushed back out: nothing left to predict
+            if not was[i]:
+                # the frames since the last trusted one are the onset's (held or shrinking): not fitted on
+                skip = min(RING, max(0, int(np.floor((t - dt - tlast[i]) / dt + 0.5)))) if dt > 0 else 0
+                _twin_fit(i, np.int64(n), ring, head, ring_n[1], np.int64(skip), twin, twin_fit)
+            # the other limb's mirror image, twin_fit[i, 0] frames ago, in the body's axes now; taken by the
+            # share of this limb's variance it explained before the onset
+            gain = twin_fit[i, 1] if partner else 0.0
+            lag = int(twin_fit[i, 0])
+            ux, uy, uz, vx, vy, vz, wx, wy, wz = _axes(P, carrier, i // 2)
             for m in range(n):
                 k, ko = limb_joint[i, m], limb_joint[o, m]
                 occl[k] = OCCL_PREDICTED
                 if kind[i] == 2 and lparent[k] != c:
                     continue
+                b0, b1, b2 = 0.0, 0.0, 0.0     # the twin's prediction in the body's axes
+                if gain > 0:
+                    slot = (head - lag) % RING
+                    b0 = -ring[slot, o, 3 * m + 0] + twin[i, 0, 3 * m + 0] + twin[i, 1, 3 * m + 0] * pull
+                    b1 = ring[slot, o, 3 * m + 1] + twin[i, 0, 3 * m + 1] + twin[i, 1, 3 * m + 1] * pull
+                    b2 = ring[slot, o, 3 * m + 2] + twin[i, 0, 3 * m + 2] + twin[i, 1, 3 * m + 2] * pull
+                told = (ux * b0 + vx * b1 + wx * b2, uy * b0 + vy * b1 + wy * b2, uz * b0 + vz * b1 + wz * b2)
                 for j in range(3):
                     x = mean[i, m, j] + (last[i, m, j] - mean[i, m, j] + vel[i, m, j] * carry) * pull
                     if partner and ko >= 0:
                         x += (1.0 - pull) * _partner_term(P[ko, j] - P[co, j] - mean_o[i, m, j], cov[i, m, j],
                                                          var_o[i, m, j], var_s[i, m, j])
+                    if gain > 0:
+                        x += gain * (told[j] - x)
                     x = trust * x + (1.0 - trust) * (P[k, j] - P[c, j])
                     if kind[i] == 2:
                         for mm in range(m + 1, n):      # the bones below move with it
@@ -462,6 +581,8 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
     sh_mean, sh_var = np.zeros((L, LIMB_JOINTS)), np.zeros((L, LIMB_JOINTS))
     on, latched, was, seen = (np.zeros(L, np.bool_) for _ in range(4))
     occl, occl_quiet = np.zeros(J, np.uint8), np.zeros(J, np.bool_)
+    ring, ring_n = np.zeros((RING, L, 3 * LIMB_JOINTS)), np.zeros(2, np.int64)
+    twin, twin_fit = np.zeros((L, 2, 3 * LIMB_JOINTS)), np.zeros((L, 2))
     hidden = np.zeros((T, L), np.int64)          # the kind of each limb's occlusion per frame (0: none)
     Pn = np.where(ok[..., None], P, 0.0)
     parents = np.array(layout.parents, np.int64)
@@ -474,7 +595,8 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
                   Pn[n - 1] if n > 0 else Pn[0], t[n], dt, horizon, revert, carry, mean_time, prev, prev2, nprev,
                   cprev, frozen_n, shrunk_n, noise, speed, sh_mean, sh_var, sh_w, sh_fast, sh_fast_var, on, kind, t0,
                   latched, quiet, was,
-                  mean, vel, last, tlast, seen, cov, var_o, var_s, mean_o, occl, occl_quiet)
+                  mean, vel, last, tlast, seen, cov, var_o, var_s, mean_o, ring, ring_n, twin, twin_fit, occl,
+                  occl_quiet)
         hidden[n] = np.where(on, kind, 0)
     filled = np.zeros((T, J), np.bool_)
     for i in range(L):

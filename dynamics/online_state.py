@@ -21,6 +21,7 @@ from numba.extending import intrinsic
 from numba.np.arrayobj import populate_array
 
 from .numba_cache import configure
+from .occlusion import RING
 from .stage_call import SLOT, addresses
 
 configure()
@@ -169,6 +170,12 @@ FIELDS = (
     Field("occ_var_o", (4, 3, 3), F8, STATE, "running variance of the other limb's offset"),
     Field("occ_var_s", (4, 3, 3), F8, STATE, "running variance of its own"),
     Field("occ_mean_o", (4, 3, 3), F8, STATE, "running mean of the other limb's offset"),
+    Field("occ_ring", (RING, 4, 9), F8, STATE, "each limb's published offsets from its carrier in the body's axes, "
+          "the last occlusion.RING frames (joint m's coordinate j at 3 m + j)"),
+    Field("occ_ring_n", (2,), I8, STATE, "the ring's next slot, and how many frames it holds"),
+    Field("occ_twin", (4, 2, 9), F8, STATE, "the other limb's mirror image fitted at an occlusion's onset: its "
+          "constant, its residual at the last trusted frame"),
+    Field("occ_twin_fit", (4, 2), F8, STATE, "that fit's lag (frames) and share of the limb's variance explained"),
     Field("occl", ("J",), U1, SCRATCH, "in an occluded limb this frame: 1 predicted, 2 pushed back out"),
     Field("occl_quiet", ("J",), B1, SCRATCH, "in a limb just released"),
     # the repair state machine and its simulation

@@ -178,6 +178,7 @@ def restart(s, t):
             s.occ_on[i] = False
             s.occ_latched[i] = False
             s.occ_seen[i] = False
+        s.occ_ring_n[1] = 0             # and so does the ring of the limbs' past offsets
         return RESTARTED
     return STEPPED
 
@@ -264,7 +265,8 @@ def occlusion(s, t):
                         s.occ_prev2, s.occ_nprev, s.occ_cprev, s.occ_frozen_n, s.occ_shrunk_n, s.occ_noise, s.occ_speed,
                         s.occ_sh_mean, s.occ_sh_var, s.occ_sh_w, s.occ_sh_fast, s.occ_sh_fast_var, s.occ_on, s.occ_kind,
                         s.occ_t0, s.occ_latched, s.occ_quiet_n, s.occ_was, s.occ_mean, s.occ_vel, s.occ_last, s.occ_tlast,
-                        s.occ_seen, s.occ_cov, s.occ_var_o, s.occ_var_s, s.occ_mean_o, s.occl, s.occl_quiet))
+                        s.occ_seen, s.occ_cov, s.occ_var_o, s.occ_var_s, s.occ_mean_o, s.occ_ring, s.occ_ring_n,
+                        s.occ_twin, s.occ_twin_fit, s.occl, s.occl_quiet))
     tprev[0] = t
 
 

@@ -65,7 +65,8 @@ KERNELS = {
         "occ_noise", "occ_speed", "occ_sh_mean", "occ_sh_var", "occ_sh_w", "occ_sh_fast", "occ_sh_fast_var",
         "occ_on", "occ_kind", "occ_t0",
         "occ_latched", "occ_quiet_n", "occ_was", "occ_mean", "occ_vel", "occ_last", "occ_tlast", "occ_seen",
-        "occ_cov", "occ_var_o", "occ_var_s", "occ_mean_o", "occl", "occl_quiet"), types.none),
+        "occ_cov", "occ_var_o", "occ_var_s", "occ_mean_o", "occ_ring", "occ_ring_n", "occ_twin", "occ_twin_fit", "occl",
+        "occl_quiet"), types.none),
     # q0 (q_out[:7]), q_prev (a row of hist_q) and q are of q_m's type, dirs P's, use_dir no_use's
     "ik_frame": ("ik", (
         "bone_joint", "bone_parent", "parent_frame", "a1", "a2", "d0", "arc", "pelvis", "joint_offset", "P", "ok",
