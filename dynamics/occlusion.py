@@ -106,8 +106,9 @@ RADIAL_FIT = 0.1        # share of the first bone's length within which pushing 
 RADIAL_SIGMAS = 3.0     # ... plus this many standard deviations of the error the push amplifies
 RADIAL_LEAST = 0.1      # the least measured share of the distal bones' length that is pushed back out
 TWIN_WINDOW = 20        # frames (0.67 s at 30 fps) on which the other limb's lagged mirror image is fitted ...
+TWIN_CHECK = 10         # ... before the newest this many, on which it is judged (0.33 s)
 TWIN_LAG = 30           # ... at lags of 1 up to this many frames (1 s: half a slow gait cycle or a full arm swing)
-RING = TWIN_WINDOW + TWIN_LAG + 8   # frames of every limb's published offsets kept (8: a freeze's held onset)
+RING = TWIN_WINDOW + TWIN_CHECK + TWIN_LAG + 8  # frames of every limb's published offsets kept (8: a held onset)
 
 
 def limb_plan(layout):
@@ -241,30 +242,23 @@ def _axes(P, carrier, pair):
 
 @njit(cache=True)
 def _twin_fit(i, n, ring, head, count, skip, twin, twin_fit):
-    """At the onset of limb i's occlusion: the lag (1..TWIN_LAG frames) at which the other limb's mirror
-    image (its offsets in the body's axes, the lateral one negated), plus a constant, best matches this
-    limb's own over the TWIN_WINDOW trusted frames before the onset (the newest `skip` frames of the ring
-    are the onset's held ones, left out); twin_fit[i] = (lag, share of this limb's variance it explains,
-    0 without the history), twin[i, 0] the constant, twin[i, 1] the residual at the last trusted frame
-    (the hand-over from it decays as the own prediction's does). Mirror symmetry in a two-handed motion
-    gives a short lag, gait or an arm swing half a cycle."""
+    """At the onset of limb i's occlusion: how well the other limb's mirror image (its offsets in the
+    body's axes, the lateral one negated) some frames ago, plus a constant, predicts this limb's own. The
+    lag (1..TWIN_LAG frames) and the constant are fitted on TWIN_WINDOW trusted frames before the newest
+    TWIN_CHECK ones, and judged on those (unseen by the fit): twin_fit[i] = (lag, the share of those
+    frames' variance about the fit window's mean that it predicted, 0 without the history, never below
+    0), so that a fit that only explains its own window counts for nothing. twin[i, 0] is the constant
+    refitted on both stretches at that lag, twin[i, 1] the residual at the last trusted frame (the
+    hand-over from it decays as the own prediction's does). The ring's newest `skip` frames are the
+    onset's held ones, left out. Mirror symmetry in a two-handed motion gives a short lag, gait or an
+    arm swing half a cycle."""
     o = i ^ 1
     a = head - 1 - skip             # the ring's slot of the last trusted frame (modulo RING)
-    lmax = min(TWIN_LAG, count - skip - TWIN_WINDOW)
+    lmax = min(TWIN_LAG, count - skip - TWIN_WINDOW - TWIN_CHECK)
     twin_fit[i, 0] = 0.0
     twin_fit[i, 1] = 0.0
     if lmax < 1 or n == 0:
         return
-    var = 0.0                       # this limb's variance over the window
-    for m in range(n):
-        for j in range(3):
-            s1 = 0.0
-            s2 = 0.0
-            for k in range(TWIN_WINDOW):
-                x = ring[(a - k) % RING, i, 3 * m + j]
-                s1 += x
-                s2 += x * x
-            var += s2 / TWIN_WINDOW - (s1 / TWIN_WINDOW) ** 2
     best, lag = np.inf, 0
     for g in range(1, lmax + 1):
         err = 0.0
@@ -273,26 +267,36 @@ def _twin_fit(i, n, ring, head, count, skip, twin, twin_fit):
                 sign = -1.0 if j == 0 else 1.0
                 s1 = 0.0
                 s2 = 0.0
-                for k in range(TWIN_WINDOW):
+                for k in range(TWIN_CHECK, TWIN_CHECK + TWIN_WINDOW):
                     e = ring[(a - k) % RING, i, 3 * m + j] - sign * ring[(a - k - g) % RING, o, 3 * m + j]
                     s1 += e
                     s2 += e * e
                 err += s2 / TWIN_WINDOW - (s1 / TWIN_WINDOW) ** 2
         if err < best:
             best, lag = err, g
-    if var <= 1e-12:
-        return
+    miss = 0.0                      # the twin's error on the check frames, and the fit window's mean's
+    spread = 0.0
     for m in range(n):
         for j in range(3):
             sign = -1.0 if j == 0 else 1.0
             s1 = 0.0
-            for k in range(TWIN_WINDOW):
+            s2 = 0.0
+            for k in range(TWIN_CHECK, TWIN_CHECK + TWIN_WINDOW):
                 s1 += ring[(a - k) % RING, i, 3 * m + j] - sign * ring[(a - k - lag) % RING, o, 3 * m + j]
-            twin[i, 0, 3 * m + j] = s1 / TWIN_WINDOW
+                s2 += ring[(a - k) % RING, i, 3 * m + j]
+            b, mu = s1 / TWIN_WINDOW, s2 / TWIN_WINDOW
+            for k in range(TWIN_CHECK):
+                x = ring[(a - k) % RING, i, 3 * m + j]
+                miss += (x - sign * ring[(a - k - lag) % RING, o, 3 * m + j] - b) ** 2
+                spread += (x - mu) ** 2
+                s1 += x - sign * ring[(a - k - lag) % RING, o, 3 * m + j]
+            twin[i, 0, 3 * m + j] = s1 / (TWIN_WINDOW + TWIN_CHECK)
             twin[i, 1, 3 * m + j] = (ring[a % RING, i, 3 * m + j] - sign * ring[(a - lag) % RING, o, 3 * m + j]
                                      - twin[i, 0, 3 * m + j])
+    if spread <= 1e-12:
+        return
     twin_fit[i, 0] = lag
-    twin_fit[i, 1] = max(0.0, 1.0 - best / var)
+    twin_fit[i, 1] = max(0.0, 1.0 - miss / spread)
 
 
 @njit(cache=True)
