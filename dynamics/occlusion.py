@@ -241,26 +241,28 @@ def _axes(P, carrier, pair):
 
 
 @njit(cache=True)
-def _twin_fit(i, n, ring, head, count, skip, twin, twin_fit):
-    """At the onset of limb i's occlusion: how well the other limb's mirror image (its offsets in the
-    body's axes, the lateral one negated) some frames ago, plus a constant, predicts this limb's own. The
-    lag (1..TWIN_LAG frames) and the constant are fitted on TWIN_WINDOW trusted frames before the newest
-    TWIN_CHECK ones, and judged on those (unseen by the fit): twin_fit[i] = (lag, the share of those
-    frames' variance about the fit window's mean that it predicted, 0 without the history, never below
-    0), so that a fit that only explains its own window counts for nothing. twin[i, 0] is the constant
-    refitted on both stretches at that lag, twin[i, 1] the residual at the last trusted frame (the
-    hand-over from it decays as the own prediction's does). The ring's newest `skip` frames are the
-    onset's held ones, left out. Mirror symmetry in a two-handed motion gives a short lag, gait or an
-    arm swing half a cycle."""
+def _twin_fit(i, n, ring, head, count, skip, dt, revert, carry_time, twin, twin_fit):
+    """At the onset of limb i's occlusion: what the other limb's mirror image (its offsets in the body's
+    axes, the lateral one negated) some frames ago, plus a constant, says of this limb's offsets, and how
+    much to trust it. The lag (0..TWIN_LAG frames) and the constant are fitted on TWIN_WINDOW trusted
+    frames before the newest TWIN_CHECK ones; then both predictors are run over those check frames (unseen
+    by the fit) as they would run over an occlusion that began there: the twin (the lagged mirror image,
+    its residual at the fit's last frame handed over as in the own prediction) and the own prediction
+    (the fit's last offset and slope carried on, reverting to the fit window's mean). Each is weighted by
+    the inverse of its error there (twin_fit[i] = (lag, the twin's weight), 0 without the history), so
+    the one that would have predicted the frames just before the onset better takes more of the limb.
+    twin[i, 0] is the constant refitted on both stretches at that lag, twin[i, 1] the residual at the
+    last trusted frame. The ring's newest `skip` frames are the onset's held ones, left out. Mirror
+    symmetry in a two-handed motion gives a short lag, gait or an arm swing half a cycle."""
     o = i ^ 1
     a = head - 1 - skip             # the ring's slot of the last trusted frame (modulo RING)
     lmax = min(TWIN_LAG, count - skip - TWIN_WINDOW - TWIN_CHECK)
     twin_fit[i, 0] = 0.0
     twin_fit[i, 1] = 0.0
-    if lmax < 1 or n == 0:
+    if lmax < 0 or n == 0 or dt <= 0:
         return
     best, lag = np.inf, 0
-    for g in range(1, lmax + 1):
+    for g in range(lmax + 1):
         err = 0.0
         for m in range(n):
             for j in range(3):
@@ -274,8 +276,9 @@ def _twin_fit(i, n, ring, head, count, skip, twin, twin_fit):
                 err += s2 / TWIN_WINDOW - (s1 / TWIN_WINDOW) ** 2
         if err < best:
             best, lag = err, g
-    miss = 0.0                      # the twin's error on the check frames, and the fit window's mean's
-    spread = 0.0
+    e = a - TWIN_CHECK              # the fit's last frame: the check frames are predicted from there
+    miss_twin = 0.0
+    miss_own = 0.0
     for m in range(n):
         for j in range(3):
             sign = -1.0 if j == 0 else 1.0
@@ -285,18 +288,25 @@ def _twin_fit(i, n, ring, head, count, skip, twin, twin_fit):
                 s1 += ring[(a - k) % RING, i, 3 * m + j] - sign * ring[(a - k - lag) % RING, o, 3 * m + j]
                 s2 += ring[(a - k) % RING, i, 3 * m + j]
             b, mu = s1 / TWIN_WINDOW, s2 / TWIN_WINDOW
+            x0 = ring[e % RING, i, 3 * m + j]
+            v0 = (x0 - ring[(e - 1) % RING, i, 3 * m + j]) / dt
+            r0 = x0 - sign * ring[(e - lag) % RING, o, 3 * m + j] - b
             for k in range(TWIN_CHECK):
+                d = (TWIN_CHECK - k) * dt
+                pull = np.exp(-d / revert)
+                carry = carry_time * (1.0 - np.exp(-d / carry_time)) if carry_time > 0 else 0.0
                 x = ring[(a - k) % RING, i, 3 * m + j]
-                miss += (x - sign * ring[(a - k - lag) % RING, o, 3 * m + j] - b) ** 2
-                spread += (x - mu) ** 2
-                s1 += x - sign * ring[(a - k - lag) % RING, o, 3 * m + j]
+                y = sign * ring[(a - k - lag) % RING, o, 3 * m + j]
+                miss_twin += (x - y - b - r0 * pull) ** 2
+                miss_own += (x - mu - (x0 - mu + v0 * carry) * pull) ** 2
+                s1 += x - y
             twin[i, 0, 3 * m + j] = s1 / (TWIN_WINDOW + TWIN_CHECK)
             twin[i, 1, 3 * m + j] = (ring[a % RING, i, 3 * m + j] - sign * ring[(a - lag) % RING, o, 3 * m + j]
                                      - twin[i, 0, 3 * m + j])
-    if spread <= 1e-12:
+    if miss_own + miss_twin <= 1e-12:
         return
     twin_fit[i, 0] = lag
-    twin_fit[i, 1] = max(0.0, 1.0 - miss / spread)
+    twin_fit[i, 1] = miss_own / (miss_own + miss_twin)
 
 
 @njit(cache=True)
@@ -510,9 +520,9 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
             if not was[i]:
                 # the frames since the last trusted one are the onset's (held or shrinking): not fitted on
                 skip = min(RING, max(0, int(np.floor((t - dt - tlast[i]) / dt + 0.5)))) if dt > 0 else 0
-                _twin_fit(i, np.int64(n), ring, head, ring_n[1], np.int64(skip), twin, twin_fit)
+                _twin_fit(i, np.int64(n), ring, head, ring_n[1], np.int64(skip), dt, revert, carry_time, twin, twin_fit)
             # the other limb's mirror image, twin_fit[i, 0] frames ago, in the body's axes now; taken by the
-            # share of this limb's variance it explained before the onset
+            # weight its check before the onset gave it against the own prediction
             gain = twin_fit[i, 1] if partner else 0.0
             lag = int(twin_fit[i, 0])
             ux, uy, uz, vx, vy, vz, wx, wy, wz = _axes(P, carrier, i // 2)
@@ -524,9 +534,14 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
                 b0, b1, b2 = 0.0, 0.0, 0.0     # the twin's prediction in the body's axes
                 if gain > 0:
                     slot = (head - lag) % RING
-                    b0 = -ring[slot, o, 3 * m + 0] + twin[i, 0, 3 * m + 0] + twin[i, 1, 3 * m + 0] * pull
-                    b1 = ring[slot, o, 3 * m + 1] + twin[i, 0, 3 * m + 1] + twin[i, 1, 3 * m + 1] * pull
-                    b2 = ring[slot, o, 3 * m + 2] + twin[i, 0, 3 * m + 2] + twin[i, 1, 3 * m + 2] * pull
+                    y0, y1, y2 = ring[slot, o, 3 * m], ring[slot, o, 3 * m + 1], ring[slot, o, 3 * m + 2]
+                    if lag == 0:            # the other limb as measured now
+                        y0, y1, y2 = P[ko, 0] - P[co, 0], P[ko, 1] - P[co, 1], P[ko, 2] - P[co, 2]
+                        y0, y1, y2 = (ux * y0 + uy * y1 + uz * y2, vx * y0 + vy * y1 + vz * y2,
+                                      wx * y0 + wy * y1 + wz * y2)
+                    b0 = -y0 + twin[i, 0, 3 * m + 0] + twin[i, 1, 3 * m + 0] * pull
+                    b1 = y1 + twin[i, 0, 3 * m + 1] + twin[i, 1, 3 * m + 1] * pull
+                    b2 = y2 + twin[i, 0, 3 * m + 2] + twin[i, 1, 3 * m + 2] * pull
                 told = (ux * b0 + vx * b1 + wx * b2, uy * b0 + vy * b1 + wy * b2, uz * b0 + vz * b1 + wz * b2)
                 for j in range(3):
                     x = mean[i, m, j] + (last[i, m, j] - mean[i, m, j] + vel[i, m, j] * carry) * pull
