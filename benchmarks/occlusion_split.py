@@ -70,7 +70,7 @@ def predict_only(case, settings, events):
               quiet=np.zeros(L, np.int64), was=np.zeros(L, np.bool_), mean=z3(), vel=z3(), last=z3(),
               tlast=np.zeros(L), seen=np.zeros(L, np.bool_), cov=z3(), var_o=z3(), var_s=z3(), mean_o=z3(),
               ring=np.zeros((oc.RING, L, 3 * oc.LIMB_JOINTS)), ring_n=np.zeros(2, np.int64),
-              twin=np.zeros((L, 2, 3 * oc.LIMB_JOINTS)), twin_fit=np.zeros((L, 3)))
+              twin=np.zeros((L, 2, 3 * oc.LIMB_JOINTS)), twin_fit=np.zeros((L, 2)))
     order = ("prev", "prev2", "nprev", "cprev", "frozen_n", "shrunk_n", "noise", "speed", "sh_mean", "sh_var", "sh_w",
              "sh_fast", "sh_fast_var", "on", "kind", "t0", "latched", "quiet", "was", "mean", "vel", "last", "tlast",
              "seen", "cov", "var_o", "var_s", "mean_o", "ring", "ring_n", "twin", "twin_fit")

@@ -259,7 +259,6 @@ def _twin_fit(i, n, ring, head, count, skip, dt, revert, carry_time, twin, twin_
     lmax = min(TWIN_LAG, count - skip - TWIN_WINDOW - TWIN_CHECK)
     twin_fit[i, 0] = 0.0
     twin_fit[i, 1] = 0.0
-    twin_fit[i, 2] = 0.0
     if lmax < 0 or n == 0 or dt <= 0:
         return
     best, lag = np.inf, 0
@@ -280,7 +279,6 @@ def _twin_fit(i, n, ring, head, count, skip, dt, revert, carry_time, twin, twin_
     e = a - TWIN_CHECK              # the fit's last frame: the check frames are predicted from there
     miss_twin = 0.0
     miss_own = 0.0
-    miss_hold = 0.0
     for m in range(n):
         for j in range(3):
             sign = -1.0 if j == 0 else 1.0
@@ -301,17 +299,14 @@ def _twin_fit(i, n, ring, head, count, skip, dt, revert, carry_time, twin, twin_
                 y = sign * ring[(a - k - lag) % RING, o, 3 * m + j]
                 miss_twin += (x - y - b - r0 * pull) ** 2
                 miss_own += (x - mu - (x0 - mu + v0 * carry) * pull) ** 2
-                miss_hold += (x - x0) ** 2
                 s1 += x - y
             twin[i, 0, 3 * m + j] = s1 / (TWIN_WINDOW + TWIN_CHECK)
             twin[i, 1, 3 * m + j] = (ring[a % RING, i, 3 * m + j] - sign * ring[(a - lag) % RING, o, 3 * m + j]
                                      - twin[i, 0, 3 * m + j])
-    if min(miss_own, miss_twin, miss_hold) <= 1e-12:
+    if miss_own + miss_twin <= 1e-12:
         return
-    total = 1.0 / miss_own + 1.0 / miss_twin + 1.0 / miss_hold
     twin_fit[i, 0] = lag
-    twin_fit[i, 1] = 1.0 / miss_twin / total
-    twin_fit[i, 2] = 1.0 / miss_hold / total
+    twin_fit[i, 1] = miss_own / (miss_own + miss_twin)
 
 
 @njit(cache=True)
@@ -529,7 +524,6 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
             # the other limb's mirror image, twin_fit[i, 0] frames ago, in the body's axes now; taken by the
             # weight its check before the onset gave it against the own prediction
             gain = twin_fit[i, 1] if partner else 0.0
-            keep = twin_fit[i, 2]
             lag = int(twin_fit[i, 0])
             ux, uy, uz, vx, vy, vz, wx, wy, wz = _axes(P, carrier, i // 2)
             for m in range(n):
@@ -554,8 +548,8 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
                     if partner and ko >= 0:
                         x += (1.0 - pull) * _partner_term(P[ko, j] - P[co, j] - mean_o[i, m, j], cov[i, m, j],
                                                          var_o[i, m, j], var_s[i, m, j])
-                    if gain > 0 or keep > 0:
-                        x += gain * (told[j] - x) + keep * (last[i, m, j] - x)
+                    if gain > 0:
+                        x += gain * (told[j] - x)
                     x = trust * x + (1.0 - trust) * (P[k, j] - P[c, j])
                     if kind[i] == 2:
                         for mm in range(m + 1, n):      # the bones below move with it
@@ -607,7 +601,7 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
     on, latched, was, seen = (np.zeros(L, np.bool_) for _ in range(4))
     occl, occl_quiet = np.zeros(J, np.uint8), np.zeros(J, np.bool_)
     ring, ring_n = np.zeros((RING, L, 3 * LIMB_JOINTS)), np.zeros(2, np.int64)
-    twin, twin_fit = np.zeros((L, 2, 3 * LIMB_JOINTS)), np.zeros((L, 3))
+    twin, twin_fit = np.zeros((L, 2, 3 * LIMB_JOINTS)), np.zeros((L, 2))
     hidden = np.zeros((T, L), np.int64)          # the kind of each limb's occlusion per frame (0: none)
     Pn = np.where(ok[..., None], P, 0.0)
     parents = np.array(layout.parents, np.int64)

@@ -175,8 +175,7 @@ FIELDS = (
     Field("occ_ring_n", (2,), I8, STATE, "the ring's next slot, and how many frames it holds"),
     Field("occ_twin", (4, 2, 9), F8, STATE, "the other limb's mirror image fitted at an occlusion's onset: its "
           "constant, its residual at the last trusted frame"),
-    Field("occ_twin_fit", (4, 3), F8, STATE, "that fit's lag (frames), the weights of the twin and of the last "
-          "pose held against the own prediction"),
+    Field("occ_twin_fit", (4, 2), F8, STATE, "that fit's lag (frames) and share of the limb's variance explained"),
     Field("occl", ("J",), U1, SCRATCH, "in an occluded limb this frame: 1 predicted, 2 pushed back out"),
     Field("occl_quiet", ("J",), B1, SCRATCH, "in a limb just released"),
     # the repair state machine and its simulation
