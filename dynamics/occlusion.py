@@ -241,7 +241,7 @@ def _axes(P, carrier, pair):
 
 
 @njit(cache=True)
-def _twin_fit(i, n, ring, head, count, skip, dt, revert, carry_time, twin, twin_fit):
+def _twin_fit(i, n, ring, head, count, skip, twin, twin_fit):
     """At the onset of limb i's occlusion: what the other limb's mirror image (its offsets in the body's
     axes, the lateral one negated) some frames ago, plus a constant, says of this limb's offsets, and how
     much to trust it. The lag (0..TWIN_LAG frames) and the constant are fitted on TWIN_WINDOW trusted
@@ -259,7 +259,7 @@ def _twin_fit(i, n, ring, head, count, skip, dt, revert, carry_time, twin, twin_
     lmax = min(TWIN_LAG, count - skip - TWIN_WINDOW - TWIN_CHECK)
     twin_fit[i, 0] = 0.0
     twin_fit[i, 1] = 0.0
-    if lmax < 0 or n == 0 or dt <= 0:
+    if lmax < 0 or n == 0:
         return
     best, lag = np.inf, 0
     for g in range(lmax + 1):
@@ -276,9 +276,8 @@ def _twin_fit(i, n, ring, head, count, skip, dt, revert, carry_time, twin, twin_
                 err += s2 / TWIN_WINDOW - (s1 / TWIN_WINDOW) ** 2
         if err < best:
             best, lag = err, g
-    e = a - TWIN_CHECK              # the fit's last frame: the check frames are predicted from there
-    miss_twin = 0.0
-    miss_own = 0.0
+    miss = 0.0                      # the twin's error on the check frames, and the fit window's mean's
+    spread = 0.0
     for m in range(n):
         for j in range(3):
             sign = -1.0 if j == 0 else 1.0
@@ -288,25 +287,19 @@ def _twin_fit(i, n, ring, head, count, skip, dt, revert, carry_time, twin, twin_
                 s1 += ring[(a - k) % RING, i, 3 * m + j] - sign * ring[(a - k - lag) % RING, o, 3 * m + j]
                 s2 += ring[(a - k) % RING, i, 3 * m + j]
             b, mu = s1 / TWIN_WINDOW, s2 / TWIN_WINDOW
-            x0 = ring[e % RING, i, 3 * m + j]
-            v0 = (x0 - ring[(e - 1) % RING, i, 3 * m + j]) / dt
-            r0 = x0 - sign * ring[(e - lag) % RING, o, 3 * m + j] - b
             for k in range(TWIN_CHECK):
-                d = (TWIN_CHECK - k) * dt
-                pull = np.exp(-d / revert)
-                carry = carry_time * (1.0 - np.exp(-d / carry_time)) if carry_time > 0 else 0.0
                 x = ring[(a - k) % RING, i, 3 * m + j]
                 y = sign * ring[(a - k - lag) % RING, o, 3 * m + j]
-                miss_twin += (x - y - b - r0 * pull) ** 2
-                miss_own += (x - mu - (x0 - mu + v0 * carry) * pull) ** 2
+                miss += (x - y - b) ** 2
+                spread += (x - mu) ** 2
                 s1 += x - y
             twin[i, 0, 3 * m + j] = s1 / (TWIN_WINDOW + TWIN_CHECK)
             twin[i, 1, 3 * m + j] = (ring[a % RING, i, 3 * m + j] - sign * ring[(a - lag) % RING, o, 3 * m + j]
                                      - twin[i, 0, 3 * m + j])
-    if miss_own + miss_twin <= 1e-12:
+    if spread <= 1e-12:
         return
     twin_fit[i, 0] = lag
-    twin_fit[i, 1] = miss_own / (miss_own + miss_twin)
+    twin_fit[i, 1] = max(0.0, 1.0 - miss / spread)
 
 
 @njit(cache=True)
@@ -520,9 +513,9 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
             if not was[i]:
                 # the frames since the last trusted one are the onset's (held or shrinking): not fitted on
                 skip = min(RING, max(0, int(np.floor((t - dt - tlast[i]) / dt + 0.5)))) if dt > 0 else 0
-                _twin_fit(i, np.int64(n), ring, head, ring_n[1], np.int64(skip), dt, revert, carry_time, twin, twin_fit)
+                _twin_fit(i, np.int64(n), ring, head, ring_n[1], np.int64(skip), twin, twin_fit)
             # the other limb's mirror image, twin_fit[i, 0] frames ago, in the body's axes now; taken by the
-            # weight its check before the onset gave it against the own prediction
+            # share of the check frames' variance it predicted before the onset
             gain = twin_fit[i, 1] if partner else 0.0
             lag = int(twin_fit[i, 0])
             ux, uy, uz, vx, vy, vz, wx, wy, wz = _axes(P, carrier, i // 2)
