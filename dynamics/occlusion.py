@@ -47,7 +47,16 @@ var_s)) and bounded by PARTNER_BOUND of this limb's own standard deviations: ant
 negative gain, symmetric motion a positive one, unrelated limbs none. On the sweep's tune clips, with
 perfect detection, the first line beat holding the limb by 14-22 % over occlusions of 0.2-2 s (a damped
 coast and a full regression on the other limbs did worse than holding: noise, and over-fitting), the
-partner term by 10 % more.
+partner term by 10 % more. That x(d) is then drawn toward the other limb's mirror image at a lag,
+    x <- x + g * (R(t)^T (M z(t - lag) + b + r * exp(-d / revert)) - x)
+with z the other limb's offsets in the body's axes (R: lateral from the right carrier to the left, up
+from the hips to the shoulders, forward), M the mirror (the lateral axis negated), b a constant, r the
+residual at the last trusted frame: many motions are symmetric (both arms raised, a jump) or
+anti-phase (gait, arm swing: the other limb half a cycle ago). The lag, b and the weight g are fitted
+and judged at the onset on the frames before it (_twin_fit): g is the share of the variance of the
+frames just before the onset that the twin, fitted on the frames before those, predicted, so it is
+zero where the motion is not of that kind. The limbs' published offsets in the body's axes are kept
+for that in a ring of RING frames.
 
 A shrunk limb is first pushed back out (_push_out): a sensor that loses a limb against the torso pulls its
 joints along their lines to the torso (the middle of the spine for an arm, the pelvis for a leg), all
@@ -105,9 +114,9 @@ PARTNER_BOUND = 3.0     # the other limb's say is bounded by this many of this l
 RADIAL_FIT = 0.1        # share of the first bone's length within which pushing a shrunk limb back out fits it,
 RADIAL_SIGMAS = 3.0     # ... plus this many standard deviations of the error the push amplifies
 RADIAL_LEAST = 0.1      # the least measured share of the distal bones' length that is pushed back out
-TWIN_WINDOW = 20        # frames (0.67 s at 30 fps) on which the other limb's lagged mirror image is fitted ...
-TWIN_CHECK = 10         # ... before the newest this many, on which it is judged (0.33 s)
-TWIN_LAG = 30           # ... at lags of 1 up to this many frames (1 s: half a slow gait cycle or a full arm swing)
+TWIN_WINDOW = 30        # frames (1 s at 30 fps) on which the other limb's lagged mirror image is fitted ...
+TWIN_CHECK = 15         # ... before the newest this many, on which it is judged (0.5 s)
+TWIN_LAG = 30           # ... at lags of 0 up to this many frames (1 s: half a slow gait cycle, a full arm swing)
 RING = TWIN_WINDOW + TWIN_CHECK + TWIN_LAG + 8  # frames of every limb's published offsets kept (8: a held onset)
 
 
@@ -244,16 +253,15 @@ def _axes(P, carrier, pair):
 def _twin_fit(i, n, ring, head, count, skip, twin, twin_fit):
     """At the onset of limb i's occlusion: what the other limb's mirror image (its offsets in the body's
     axes, the lateral one negated) some frames ago, plus a constant, says of this limb's offsets, and how
-    much to trust it. The lag (0..TWIN_LAG frames) and the constant are fitted on TWIN_WINDOW trusted
-    frames before the newest TWIN_CHECK ones; then both predictors are run over those check frames (unseen
-    by the fit) as they would run over an occlusion that began there: the twin (the lagged mirror image,
-    its residual at the fit's last frame handed over as in the own prediction) and the own prediction
-    (the fit's last offset and slope carried on, reverting to the fit window's mean). Each is weighted by
-    the inverse of its error there (twin_fit[i] = (lag, the twin's weight), 0 without the history), so
-    the one that would have predicted the frames just before the onset better takes more of the limb.
-    twin[i, 0] is the constant refitted on both stretches at that lag, twin[i, 1] the residual at the
-    last trusted frame. The ring's newest `skip` frames are the onset's held ones, left out. Mirror
-    symmetry in a two-handed motion gives a short lag, gait or an arm swing half a cycle."""
+    much that is worth. The lag (0..TWIN_LAG frames) and the constant are fitted on TWIN_WINDOW trusted
+    frames before the newest TWIN_CHECK ones, and judged on those, which the fit did not see:
+    twin_fit[i] = (lag, the share of the check frames' variance about the fit window's mean that the
+    twin predicted, never below 0; 0 without the history), so that a fit that only explains its own
+    window counts for nothing, and the twin is worth what it adds over the mean the own prediction
+    reverts to. twin[i, 0] is the constant refitted on both stretches at that lag, twin[i, 1] the
+    residual at the last trusted frame (handed over as the own prediction hands over from its last
+    pose). The ring's newest `skip` frames are the onset's held ones, left out. Mirror symmetry in a
+    two-handed motion gives a short lag, gait or an arm swing half a cycle."""
     o = i ^ 1
     a = head - 1 - skip             # the ring's slot of the last trusted frame (modulo RING)
     lmax = min(TWIN_LAG, count - skip - TWIN_WINDOW - TWIN_CHECK)

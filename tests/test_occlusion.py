@@ -298,3 +298,35 @@ def test_walk_clean_no_occlusion(walk, method):
     rec, P = walk
     _, C = _walk_run(rec, P, method)
     assert ((C & CAUSE_OCCLUDED) > 0).sum() == 0
+
+
+# ------------------------------------------- a shared walk (CMU 16_15): the other leg tells where one is
+CLIP_16_15 = SHARED_DATA / "mocap/cmu/cmu_daz_jaanga/16_15.bvh"
+
+
+@pytest.fixture(scope="module")
+def walk_16_15():
+    """CMU 16_15 (3.9 s of a walk) placed 2.5 m from the sensor with 3 mm of jitter, as `walk` is."""
+    if not CLIP_16_15.exists():
+        pytest.skip(f"{CLIP_16_15} not present")
+    rec = read_recording(CLIP_16_15)
+    P = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
+    P += np.array([0.0, 0.0, 2.5]) - np.nanmean(P[:, KINECT_V2.root], axis=0)
+    P += np.random.default_rng(0).normal(0.0, 0.003, P.shape)
+    return rec, P
+
+
+@pytest.mark.parametrize("start", [70, 80])
+def test_walk_frozen_leg_follows_the_other_leg(walk_16_15, start):
+    """A leg frozen on its hip for 1 s in the middle of a walk, after 2.3 s of it: gait is anti-phase, so
+    the other leg's mirror image half a cycle ago tells where this one is; the lag and how much that
+    says are judged on the frames before the freeze (occlusion._twin_fit). Online, against what the
+    sensor saw: MEASURED."""
+    rec, P = walk_16_15
+    Q = _walk_inject(P, "freeze", start, LEG_R, LEG_L, HIP_R)
+    J, C = _walk_run(rec, Q, "online")
+    span, scored = slice(start, start + WALK_LENGTH), LEG_R[:3]
+    raw = np.linalg.norm(Q[span][:, scored] - P[span][:, scored], axis=-1).mean() * 1000
+    out = np.linalg.norm(J[span][:, scored] - P[span][:, scored], axis=-1).mean() * 1000
+    assert ((C[span][:, scored] & CAUSE_OCCLUDED) > 0).any(axis=1).mean() > 0.9
+    assert out < BOUND * raw, f"frozen leg at {start}: {out:.0f} mm vs raw {raw:.0f} mm"
