@@ -6,7 +6,8 @@ shared walk (CMU 01_01): a frozen leg or arm flagged within three frames and pre
 carrier, or held in camera space while the body walks on), a drift toward the other leg left as
 measured (it is not detectable: docs/accuracy.md), a 15 % drift of an arm toward the torso caught as a
 shrink that lasts, a collapse in the first frames of a body that enters mid-recording caught at once,
-and no flag on the clean walk."""
+and no flag on the clean walk. On a shared walk (CMU 16_15): a frozen leg predicted from the other leg's
+mirror image half a gait cycle ago, well under half of the previous prediction's error."""
 from pathlib import Path
 
 import numpy as np
@@ -211,9 +212,10 @@ def _walk_errors(walk, mode, limb, other, carrier, method):
 def test_walk_frozen_limb_flagged_within_three_frames_and_predicted(walk, method, limb):
     """A leg or an arm frozen on its hip or shoulder for 1 s while the body walks: taken for frozen on the
     freeze's third frame (FREEZE_FRAMES; its first frames are still right as held) and predicted well
-    within the frozen limb's error. Measured: online leg 68 vs 156 mm raw, arm 62 vs 149 mm; offline 61
-    and 68 mm; every event flagged from its 3rd frame (before branch occl4, whose prediction hands over
-    from the last seen pose twice as fast: online 87 and 73 mm, offline 77 and 74)."""
+    within the frozen limb's error. Measured: online leg 67 vs 156 mm raw, arm 57 vs 149 mm (68 and 62
+    before branch occl5 drew the prediction toward the other limb's mirror image); offline 61 and 68 mm;
+    every event flagged from its 3rd frame (before branch occl4, whose prediction hands over from the
+    last seen pose twice as fast: online 87 and 73 mm, offline 77 and 74)."""
     js, other, carrier = (LEG_R, LEG_L, HIP_R) if limb == "leg" else (ARM_L, ARM_R, SHOULDER_L)
     raw, out, first, share = _walk_errors(walk, "freeze", js, other, carrier, method)
     assert ((first >= 0) & (first <= FREEZE_FRAMES - 1)).all(), first
@@ -321,7 +323,9 @@ def test_walk_frozen_leg_follows_the_other_leg(walk_16_15, start):
     """A leg frozen on its hip for 1 s in the middle of a walk, after 2.3 s of it: gait is anti-phase, so
     the other leg's mirror image half a cycle ago tells where this one is; the lag and how much that
     says are judged on the frames before the freeze (occlusion._twin_fit). Online, against what the
-    sensor saw: MEASURED."""
+    sensor saw: 46 mm vs 298 mm raw (the hold) at frame 70, 42 vs 207 mm at 80; main e230baa, whose
+    prediction reverts to the leg's recent mean plus a same-time regression on the other leg: 96 and
+    83 mm (0.32 and 0.40 of raw)."""
     rec, P = walk_16_15
     Q = _walk_inject(P, "freeze", start, LEG_R, LEG_L, HIP_R)
     J, C = _walk_run(rec, Q, "online")
@@ -329,4 +333,4 @@ def test_walk_frozen_leg_follows_the_other_leg(walk_16_15, start):
     raw = np.linalg.norm(Q[span][:, scored] - P[span][:, scored], axis=-1).mean() * 1000
     out = np.linalg.norm(J[span][:, scored] - P[span][:, scored], axis=-1).mean() * 1000
     assert ((C[span][:, scored] & CAUSE_OCCLUDED) > 0).any(axis=1).mean() > 0.9
-    assert out < BOUND * raw, f"frozen leg at {start}: {out:.0f} mm vs raw {raw:.0f} mm"
+    assert out < 0.25 * raw, f"frozen leg at {start}: {out:.0f} mm vs raw {raw:.0f} mm"
