@@ -47,7 +47,16 @@ var_s)) and bounded by PARTNER_BOUND of this limb's own standard deviations: ant
 negative gain, symmetric motion a positive one, unrelated limbs none. On the sweep's tune clips, with
 perfect detection, the first line beat holding the limb by 14-22 % over occlusions of 0.2-2 s (a damped
 coast and a full regression on the other limbs did worse than holding: noise, and over-fitting), the
-partner term by 10 % more.
+partner term by 10 % more. That x(d) is then drawn toward the other limb's mirror image at a lag,
+    x <- x + g * (R(t)^T (M z(t - lag) + b + r * exp(-d / revert)) - x)
+with z the other limb's offsets in the body's axes (R: lateral from the right carrier to the left, up
+from the hips to the shoulders, forward), M the mirror (the lateral axis negated), b a constant, r the
+residual at the last trusted frame: many motions are symmetric (both arms raised, a jump) or
+anti-phase (gait, arm swing: the other limb half a cycle ago). The lag, b and the weight g are fitted
+and judged at the onset on the frames before it (_twin_fit): g is the share of the variance of the
+frames just before the onset that the twin, fitted on the frames before those, predicted, so it is
+zero where the motion is not of that kind. The limbs' published offsets in the body's axes are kept
+for that in a ring of RING frames.
 
 A shrunk limb is first pushed back out (_push_out): a sensor that loses a limb against the torso pulls its
 joints along their lines to the torso (the middle of the spine for an arm, the pelvis for a leg), all
@@ -105,6 +114,10 @@ PARTNER_BOUND = 3.0     # the other limb's say is bounded by this many of this l
 RADIAL_FIT = 0.1        # share of the first bone's length within which pushing a shrunk limb back out fits it,
 RADIAL_SIGMAS = 3.0     # ... plus this many standard deviations of the error the push amplifies
 RADIAL_LEAST = 0.1      # the least measured share of the distal bones' length that is pushed back out
+TWIN_WINDOW = 30        # frames (1 s at 30 fps) on which the other limb's lagged mirror image is fitted ...
+TWIN_CHECK = 15         # ... before the newest this many, on which it is judged (0.5 s)
+TWIN_LAG = 30           # ... at lags of 0 up to this many frames (1 s: half a slow gait cycle, a full arm swing)
+RING = TWIN_WINDOW + TWIN_CHECK + TWIN_LAG + 8  # frames of every limb's published offsets kept (8: a held onset)
 
 
 def limb_plan(layout):
@@ -216,10 +229,92 @@ def _partner_term(dy, cov, var_o, var_s):
 
 
 @njit(cache=True)
+def _axes(P, carrier, pair):
+    """The body's axes at positions P, for limb pair `pair` (0 arms, 1 legs), as nine scalars (rows:
+    lateral, from the right limb's carrier to the left one's; up, from the hips' middle to the shoulders',
+    orthogonal to it; forward, their cross product). Zero where the joints coincide (no data)."""
+    a, b = carrier[2 * pair], carrier[2 * pair + 1]
+    ux, uy, uz = P[a, 0] - P[b, 0], P[a, 1] - P[b, 1], P[a, 2] - P[b, 2]
+    r = np.sqrt(ux * ux + uy * uy + uz * uz)
+    r = 1.0 / r if r > 1e-9 else 0.0
+    ux, uy, uz = ux * r, uy * r, uz * r
+    vx = 0.5 * (P[carrier[0], 0] + P[carrier[1], 0] - P[carrier[2], 0] - P[carrier[3], 0])
+    vy = 0.5 * (P[carrier[0], 1] + P[carrier[1], 1] - P[carrier[2], 1] - P[carrier[3], 1])
+    vz = 0.5 * (P[carrier[0], 2] + P[carrier[1], 2] - P[carrier[2], 2] - P[carrier[3], 2])
+    d = vx * ux + vy * uy + vz * uz
+    vx, vy, vz = vx - d * ux, vy - d * uy, vz - d * uz
+    r = np.sqrt(vx * vx + vy * vy + vz * vz)
+    r = 1.0 / r if r > 1e-9 else 0.0
+    vx, vy, vz = vx * r, vy * r, vz * r
+    return ux, uy, uz, vx, vy, vz, uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+
+
+@njit(cache=True)
+def _twin_fit(i, n, ring, head, count, skip, twin, twin_fit):
+    """At the onset of limb i's occlusion: what the other limb's mirror image (its offsets in the body's
+    axes, the lateral one negated) some frames ago, plus a constant, says of this limb's offsets, and how
+    much that is worth. The lag (0..TWIN_LAG frames) and the constant are fitted on TWIN_WINDOW trusted
+    frames before the newest TWIN_CHECK ones, and judged on those, which the fit did not see:
+    twin_fit[i] = (lag, the share of the check frames' variance about the fit window's mean that the
+    twin predicted, never below 0; 0 without the history), so that a fit that only explains its own
+    window counts for nothing, and the twin is worth what it adds over the mean the own prediction
+    reverts to. twin[i, 0] is the constant refitted on both stretches at that lag, twin[i, 1] the
+    residual at the last trusted frame (handed over as the own prediction hands over from its last
+    pose). The ring's newest `skip` frames are the onset's held ones, left out. Mirror symmetry in a
+    two-handed motion gives a short lag, gait or an arm swing half a cycle."""
+    o = i ^ 1
+    a = head - 1 - skip             # the ring's slot of the last trusted frame (modulo RING)
+    lmax = min(TWIN_LAG, count - skip - TWIN_WINDOW - TWIN_CHECK)
+    twin_fit[i, 0] = 0.0
+    twin_fit[i, 1] = 0.0
+    if lmax < 0 or n == 0:
+        return
+    best, lag = np.inf, 0
+    for g in range(lmax + 1):
+        err = 0.0
+        for m in range(n):
+            for j in range(3):
+                sign = -1.0 if j == 0 else 1.0
+                s1 = 0.0
+                s2 = 0.0
+                for k in range(TWIN_CHECK, TWIN_CHECK + TWIN_WINDOW):
+                    e = ring[(a - k) % RING, i, 3 * m + j] - sign * ring[(a - k - g) % RING, o, 3 * m + j]
+                    s1 += e
+                    s2 += e * e
+                err += s2 / TWIN_WINDOW - (s1 / TWIN_WINDOW) ** 2
+        if err < best:
+            best, lag = err, g
+    miss = 0.0                      # the twin's error on the check frames, and the fit window's mean's
+    spread = 0.0
+    for m in range(n):
+        for j in range(3):
+            sign = -1.0 if j == 0 else 1.0
+            s1 = 0.0
+            s2 = 0.0
+            for k in range(TWIN_CHECK, TWIN_CHECK + TWIN_WINDOW):
+                s1 += ring[(a - k) % RING, i, 3 * m + j] - sign * ring[(a - k - lag) % RING, o, 3 * m + j]
+                s2 += ring[(a - k) % RING, i, 3 * m + j]
+            b, mu = s1 / TWIN_WINDOW, s2 / TWIN_WINDOW
+            for k in range(TWIN_CHECK):
+                x = ring[(a - k) % RING, i, 3 * m + j]
+                y = sign * ring[(a - k - lag) % RING, o, 3 * m + j]
+                miss += (x - y - b) ** 2
+                spread += (x - mu) ** 2
+                s1 += x - y
+            twin[i, 0, 3 * m + j] = s1 / (TWIN_WINDOW + TWIN_CHECK)
+            twin[i, 1, 3 * m + j] = (ring[a % RING, i, 3 * m + j] - sign * ring[(a - lag) % RING, o, 3 * m + j]
+                                     - twin[i, 0, 3 * m + j])
+    if spread <= 1e-12:
+        return
+    twin_fit[i, 0] = lag
+    twin_fit[i, 1] = max(0.0, 1.0 - miss / spread)
+
+
+@njit(cache=True)
 def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, published, t, dt, horizon, revert,
               carry_time, mean_time, prev, prev2, nprev, cprev, frozen_n, shrunk_n, noise, speed, sh_mean, sh_var,
               sh_w, sh_fast, sh_fast_var, on, kind, t0, latched, quiet, was, mean, vel, last, tlast, seen, cov, var_o,
-              var_s, mean_o, occl, occl_quiet):
+              var_s, mean_o, ring, ring_n, twin, twin_fit, occl, occl_quiet):
     """One frame of every limb (input positions P, usable ok, inferred by the sensor, time t, dt since the
     last frame; `published` still holds the last frame's published joints): the trusted limb's running
     offsets from its carrier learnt from what was published last frame (spikes there already repaired),
@@ -233,6 +328,27 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
     w_noise = 1.0 - np.exp(-dt / NOISE_TIME) if dt > 0 else 0.0
     w_shrink = 1.0 - np.exp(-dt / SHRINK_TIME) if dt > 0 else 0.0
     w_fast = 1.0 - np.exp(-dt / PERSIST_TIME) if dt > 0 else 1.0
+    head = ring_n[0]
+    if dt > 0:
+        # last frame's published offsets of every limb in the body's axes, into the ring (the other limb's
+        # lagged mirror image, below)
+        for pair in range(2):
+            ux, uy, uz, vx, vy, vz, wx, wy, wz = _axes(published, carrier, pair)
+            for i in range(2 * pair, 2 * pair + 2):
+                c = carrier[i]
+                for m in range(limb_joint.shape[1]):
+                    k = limb_joint[i, m]
+                    if k < 0:
+                        continue
+                    x = published[k, 0] - published[c, 0]
+                    y = published[k, 1] - published[c, 1]
+                    z = published[k, 2] - published[c, 2]
+                    ring[head, i, 3 * m + 0] = ux * x + uy * y + uz * z
+                    ring[head, i, 3 * m + 1] = vx * x + vy * y + vz * z
+                    ring[head, i, 3 * m + 2] = wx * x + wy * y + wz * z
+        head = (head + 1) % RING
+        ring_n[0] = head
+        ring_n[1] = min(ring_n[1] + 1, RING)
     for i in range(carrier.shape[0]):
         c = carrier[i]
         n = 0
@@ -402,16 +518,39 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
             if kind[i] == 2 and _push_out(i, carrier, limb_joint, lparent, bone_length, P, ok, 1.0 - shrink, sigma,
                                           first, np.int64(n), occl, np.bool_(True)):
                 n = 0                       # pushed back out: nothing left to predict
+            if not was[i]:
+                # the frames since the last trusted one are the onset's (held or shrinking): not fitted on
+                skip = min(RING, max(0, int(np.floor((t - dt - tlast[i]) / dt + 0.5)))) if dt > 0 else 0
+                _twin_fit(i, np.int64(n), ring, head, ring_n[1], np.int64(skip), twin, twin_fit)
+            # the other limb's mirror image, twin_fit[i, 0] frames ago, in the body's axes now; taken by the
+            # share of the check frames' variance it predicted before the onset
+            gain = twin_fit[i, 1] if partner else 0.0
+            lag = int(twin_fit[i, 0])
+            ux, uy, uz, vx, vy, vz, wx, wy, wz = _axes(P, carrier, i // 2)
             for m in range(n):
                 k, ko = limb_joint[i, m], limb_joint[o, m]
                 occl[k] = OCCL_PREDICTED
                 if kind[i] == 2 and lparent[k] != c:
                     continue
+                b0, b1, b2 = 0.0, 0.0, 0.0     # the twin's prediction in the body's axes
+                if gain > 0:
+                    slot = (head - lag) % RING
+                    y0, y1, y2 = ring[slot, o, 3 * m], ring[slot, o, 3 * m + 1], ring[slot, o, 3 * m + 2]
+                    if lag == 0:            # the other limb as measured now
+                        y0, y1, y2 = P[ko, 0] - P[co, 0], P[ko, 1] - P[co, 1], P[ko, 2] - P[co, 2]
+                        y0, y1, y2 = (ux * y0 + uy * y1 + uz * y2, vx * y0 + vy * y1 + vz * y2,
+                                      wx * y0 + wy * y1 + wz * y2)
+                    b0 = -y0 + twin[i, 0, 3 * m + 0] + twin[i, 1, 3 * m + 0] * pull
+                    b1 = y1 + twin[i, 0, 3 * m + 1] + twin[i, 1, 3 * m + 1] * pull
+                    b2 = y2 + twin[i, 0, 3 * m + 2] + twin[i, 1, 3 * m + 2] * pull
+                told = (ux * b0 + vx * b1 + wx * b2, uy * b0 + vy * b1 + wy * b2, uz * b0 + vz * b1 + wz * b2)
                 for j in range(3):
                     x = mean[i, m, j] + (last[i, m, j] - mean[i, m, j] + vel[i, m, j] * carry) * pull
                     if partner and ko >= 0:
                         x += (1.0 - pull) * _partner_term(P[ko, j] - P[co, j] - mean_o[i, m, j], cov[i, m, j],
                                                          var_o[i, m, j], var_s[i, m, j])
+                    if gain > 0:
+                        x += gain * (told[j] - x)
                     x = trust * x + (1.0 - trust) * (P[k, j] - P[c, j])
                     if kind[i] == 2:
                         for mm in range(m + 1, n):      # the bones below move with it
@@ -462,6 +601,8 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
     sh_mean, sh_var = np.zeros((L, LIMB_JOINTS)), np.zeros((L, LIMB_JOINTS))
     on, latched, was, seen = (np.zeros(L, np.bool_) for _ in range(4))
     occl, occl_quiet = np.zeros(J, np.uint8), np.zeros(J, np.bool_)
+    ring, ring_n = np.zeros((RING, L, 3 * LIMB_JOINTS)), np.zeros(2, np.int64)
+    twin, twin_fit = np.zeros((L, 2, 3 * LIMB_JOINTS)), np.zeros((L, 2))
     hidden = np.zeros((T, L), np.int64)          # the kind of each limb's occlusion per frame (0: none)
     Pn = np.where(ok[..., None], P, 0.0)
     parents = np.array(layout.parents, np.int64)
@@ -474,7 +615,8 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
                   Pn[n - 1] if n > 0 else Pn[0], t[n], dt, horizon, revert, carry, mean_time, prev, prev2, nprev,
                   cprev, frozen_n, shrunk_n, noise, speed, sh_mean, sh_var, sh_w, sh_fast, sh_fast_var, on, kind, t0,
                   latched, quiet, was,
-                  mean, vel, last, tlast, seen, cov, var_o, var_s, mean_o, occl, occl_quiet)
+                  mean, vel, last, tlast, seen, cov, var_o, var_s, mean_o, ring, ring_n, twin, twin_fit, occl,
+                  occl_quiet)
         hidden[n] = np.where(on, kind, 0)
     filled = np.zeros((T, J), np.bool_)
     for i in range(L):
