@@ -92,17 +92,17 @@ def rnea(model: Model, data: Data, q, v, a, gravity) -> np.ndarray:
     if not _strict:
         _make_strict()
     try:   # float64 vectors go straight in: shapes and values are checked in the same compiled call
-        code = K.rnea_checked(*data.model_args, q, v, a, gravity, *data.rnea_args, QUAT_TOL)
+        code = K.rnea_checked(*data.rnea_model_args, q, v, a, gravity, *data.rnea_args, QUAT_TOL)
     except TypeError:   # anything else is converted, or refused with its name
         q, v, a, gravity = _arrays(model, data, q, v, "v", a, "a", gravity)
-        code = K.rnea_checked(*data.model_args, q, v, a, gravity, *data.rnea_args, QUAT_TOL)
+        code = K.rnea_checked(*data.rnea_model_args, q, v, a, gravity, *data.rnea_args, QUAT_TOL)
     if code >= 0:
         _raise(code, q, v, "v", a, "a", gravity, model)
     return data.tau
 
 
 def rnea_unchecked(model: Model, data: Data, q, v, a, g) -> np.ndarray:
-    return K.rnea(*data.model_args, q, v, a, g, *data.rnea_args)
+    return K.rnea(*data.rnea_model_args, q, v, a, g, *data.rnea_args)
 
 
 def aba(model: Model, data: Data, q, v, tau, gravity) -> np.ndarray:
@@ -188,7 +188,7 @@ def rnea_batch(model: Model, data: Data, Q, V, A, gravity, out: np.ndarray | Non
     V, A = _frames("v", V, len(Q), model.nv), _frames("a", A, len(Q), model.nv)
     g = _frames("gravity", np.reshape(gravity, (1, 3)), 1, 3)[0]
     out = _out("out", out, (len(Q), model.nv))
-    return K.rnea_batch(*data.model_args, Q, V, A, g, *data.rnea_args[:-1], out)
+    return K.rnea_batch(*data.rnea_model_args, Q, V, A, g, *data.rnea_args[:-1], out)
 
 
 def aba_batch(model: Model, data: Data, Q, V, TAU, gravity, out: np.ndarray | None = None) -> np.ndarray:

@@ -30,6 +30,7 @@ class Model:
     rest_direction: np.ndarray  # (J, 3) unit bone direction in its parent's frame at q = 0
     parent: np.ndarray        # (nb,) int64, -1 for the root
     axis: np.ndarray          # (nb, 3) revolute axis in the body frame (row 0 unused: free-flyer)
+    axis_index: np.ndarray    # (nb,) int64: k where body i turns about +-e_k with E_tree[i] = 1, else -1
     E_tree: np.ndarray        # (nb, 3, 3) fixed rotation parent -> joint frame (coordinate transform)
     r_tree: np.ndarray        # (nb, 3) joint origin in the parent body frame
     I: np.ndarray             # (nb, 6, 6) spatial inertia at the body origin, body frame
@@ -101,6 +102,8 @@ class Data:
         # Read-only views: the checked kernels are compiled for read-only Model arrays.
         self.model_args = tuple(_read_only(x) for x in (model.parent, model.axis, model.E_tree, model.r_tree,
                                                         model.I))
+        # rnea's: the same with the coordinate axes after the axes (kernels.rnea)
+        self.rnea_model_args = (*self.model_args[:2], _read_only(model.axis_index), *self.model_args[2:])
         self.rnea_args = (self.E, self.r, self.v, self.a, self.f, self.h, self.tau)
         self.aba_args = (self.E, self.r, self.v, self.c, self.IA, self.pA, self.U, self.d, self.u, self.a,
                          self.T, self.L, self.h, self.qdd)
@@ -210,13 +213,28 @@ def body_model(layout: str | Layout, height_m: float, mass_kg: float, *, sex: st
                          where=body_mass[:, None] > 0)
 
     E_tree = np.broadcast_to(np.eye(3), (nb, 3, 3)).copy()
-    arrays = dict(bone_length=length, rest_direction=direction, parent=parent, axis=axis, E_tree=E_tree,
+    arrays = dict(bone_length=length, rest_direction=direction, parent=parent, axis=axis,
+                  axis_index=coordinate_axes(axis, E_tree), E_tree=E_tree,
                   r_tree=r_tree, I=I, body_mass=body_mass, body_com=body_com, body_joint=body_joint,
                   joint_body=joint_body, joint_offset=joint_offset)
     for a in arrays.values():
         a.flags.writeable = False
     return Model(layout=lay, height=float(height_m), mass=float(mass_kg), sex=sex, inertia=inertia,
                  **arrays)
+
+
+def coordinate_axes(axis: np.ndarray, E_tree: np.ndarray) -> np.ndarray:
+    """(nb,) int64: for each revolute body i >= 1 whose joint frame is its parent's (E_tree[i] the identity)
+    and whose axis is a coordinate axis (+-1 in component k, zero in the others), k; else -1 (and for the
+    root). kernels.rnea places such a body and moves vectors through it with the nonzero entries of the
+    rotation only: the same values as the general 3x3 products, whose other terms are exact zeros."""
+    out = np.full(len(axis), -1, dtype=np.int64)
+    for i in range(1, len(axis)):
+        nonzero = np.flatnonzero(axis[i] != 0.0)
+        if (len(nonzero) == 1 and abs(axis[i, nonzero[0]]) == 1.0
+                and np.array_equal(E_tree[i], np.eye(3))):
+            out[i] = nonzero[0]
+    return out
 
 
 def spatial_inertia(m: float, c: np.ndarray, Ic: np.ndarray) -> np.ndarray:

@@ -162,7 +162,8 @@ class BodyState:
         self.out = (v["joints"], v["raw"], v["state"], v["torque"], v["threshold"], v["cause"], v["orient"])
         self.blocks = (f32, u8, where)
         self.kernel, self.arrays = allocate(
-            sizes, parent=model.parent, axis=model.axis, E_tree=model.E_tree, r_tree=model.r_tree, I=model.I,
+            sizes, parent=model.parent, axis=model.axis, axis_index=model.axis_index, E_tree=model.E_tree,
+            r_tree=model.r_tree, I=model.I,
             joint_body=model.joint_body, joint_offset=model.joint_offset,
             bone_length=offset_lengths(model.joint_offset), bone_joint=p.bone_joint, bone_parent=p.bone_parent,
             parent_frame=p.parent_frame, a1=p.a1, a2=p.a2, d0=p.d0, arc=p.arc, pelvis=p.pelvis,

@@ -293,8 +293,8 @@ def measured_torques(s, judged):
             v_m[k] = 0.0
             a_m[k] = 0.0
     q_m = s.q_m
-    call(rnea, s, (s.parent, s.axis, s.E_tree, s.r_tree, s.I, q_m, v_m, a_m, s.g, s.E, s.r, s.vb, s.ab, s.fb, s.h6,
-                   s.tau))
+    call(rnea, s, (s.parent, s.axis, s.axis_index, s.E_tree, s.r_tree, s.I, q_m, v_m, a_m, s.g, s.E, s.r, s.vb, s.ab,
+                   s.fb, s.h6, s.tau))
     _copy(q_m, s.q_E)
 
 
@@ -658,8 +658,8 @@ def simulate(s, t, judged):
         if mode[bone_joint[n]] != FOLLOW:
             m1, m2 = _bone_v(n)
             qdd[m1] = qdd[m2] = 0.0
-    call(rnea, s, (s.parent, s.axis, s.E_tree, s.r_tree, s.I, q_sim, v_sim, qdd, s.g, s.E, s.r, s.vb, s.ab, s.fb, s.h6,
-                   tau2))
+    call(rnea, s, (s.parent, s.axis, s.axis_index, s.E_tree, s.r_tree, s.I, q_sim, v_sim, qdd, s.g, s.E, s.r, s.vb,
+                   s.ab, s.fb, s.h6, tau2))
     for n in range(nbones):
         k = bone_joint[n]
         if mode[k] != FOLLOW:

@@ -70,7 +70,8 @@ KERNELS = {
     "ik_frame": ("ik", (
         "bone_joint", "bone_parent", "parent_frame", "a1", "a2", "d0", "arc", "pelvis", "joint_offset", "P", "ok",
         "P", "no_use", "q_m", "q_m", "q_m", "held", "Rb", "jp", "W3"), _VEC),
-    "rnea": ("kernels", (*_MODEL, "q_m", "v_m", "a_m", "g", "E", "r", "vb", "ab", "fb", "h6", "tau"), _VEC),
+    "rnea": ("kernels", (*_MODEL[:2], "axis_index", *_MODEL[2:], "q_m", "v_m", "a_m", "g", "E", "r", "vb", "ab", "fb",
+                         "h6", "tau"), _VEC),
     "aba_hybrid": ("kernels", (
         *_MODEL, "q_sim", "v_sim", "a_m", "tau2", "simb", "g", "E", "r", "vb", "c", "IA", "pA", "U", "dd", "u",
         "ab", "T", "h6", "qdd"), _VEC),
