@@ -198,16 +198,35 @@ def _joint_placement_at(axis, E_tree, r_tree, theta, E, r, i):
     r[i, 0], r[i, 1], r[i, 2] = r_tree[i, 0], r_tree[i, 1], r_tree[i, 2]
 
 
+@njit(cache=True, inline="always")
+def _coordinate_placement_at(axis, axis_index, r_tree, theta, E, r, i):
+    """_joint_placement_at of a body whose joint turns about +-e_k (k = axis_index[i] >= 0) with E_tree[i]
+    the identity: E[i] = rot(x e_k, theta)^T, x = +-1, has five nonzero entries, E[k, k] = c + (1 - c) x x
+    (as the general formula rounds it), c on the other two diagonal entries and +-s x off them: the values
+    of the general product, whose other terms are exact zeros (they could only change the sign of a zero
+    sum), for five sines and cosines' worth of arithmetic instead of 45 products. Straight-line (a, b: the
+    other two axes, ascending)."""
+    k = axis_index[i]
+    a = 1 - (k > 0)
+    b = 2 - (k > 1)
+    c, s = np.cos(theta), np.sin(theta)
+    x = axis[i, k]
+    sx = (s * x) * (1.0 - 2.0 * (k == 1))      # E[a, b] = s x where (k, a, b) is cyclic, -s x for k = 1
+    for m in range(3):
+        for n in range(3):
+            E[i, m, n] = 0.0
+    E[i, k, k] = c + (1.0 - c) * x * x
+    E[i, a, a] = c
+    E[i, a, b] = sx
+    E[i, b, a] = -sx
+    E[i, b, b] = c
+    r[i, 0], r[i, 1], r[i, 2] = r_tree[i, 0], r_tree[i, 1], r_tree[i, 2]
+
+
 @njit(cache=True, **INLINED)
 def _joint_velocity(E, r, axis, qd, vb, p, i, c):
     """Revolute joint i, forward pass: vb[i] = X vb[p] + vJ, c[i] = vb[i] x vJ, with vJ = S qd (S = [s; 0])."""
     _X_motion(E, r, i, vb, p, vb)
-    _add_joint_velocity(axis, qd, vb, i, c)
-
-
-@njit(cache=True, **INLINED)
-def _add_joint_velocity(axis, qd, vb, i, c):
-    """vb[i] (= X vb[p]) += vJ, c[i] = vb[i] x vJ (vb[i] x S qd = X vb[p] x S qd, since S x S = 0)."""
     s0, s1, s2 = axis[i, 0], axis[i, 1], axis[i, 2]
     w0, w1, w2, l0, l1, l2 = vb[i, 0], vb[i, 1], vb[i, 2], vb[i, 3], vb[i, 4], vb[i, 5]
     c[i, 0] = qd * (w1 * s2 - w2 * s1)
@@ -219,63 +238,6 @@ def _add_joint_velocity(axis, qd, vb, i, c):
     vb[i, 0] += s0 * qd
     vb[i, 1] += s1 * qd
     vb[i, 2] += s2 * qd
-
-
-def _coordinate_helpers(k):
-    """rnea's placement and motion transforms of a body whose joint turns about +-e_k with E_tree the
-    identity (Model.axis_index): E = rot(x e_k, theta)^T, x = +-1, has five nonzero entries, E[k, k] =
-    c + (1 - c) x x (as the general formula rounds it), cos on the other two diagonal entries and +-s x off
-    them. The products below are those of _joint_placement_at, _X_motion and _XT_force_add_at in the same
-    order without their terms in E's zero entries, so the same values (these terms are exact zeros: they
-    can only change the sign of a zero sum). k, a, b (the other two axes, ascending) are constants of each
-    compiled helper: three straight-line versions, as array indices known at compile time (indices read
-    at run time cost more than the products they save)."""
-    a, b = (1, 2) if k == 0 else ((0, 2) if k == 1 else (0, 1))
-    sign = -1.0 if k == 1 else 1.0      # E[a, b] = sign s x: (k, a, b) is cyclic but for k = 1
-
-    @njit(cache=True, **INLINED)
-    def in_order(xk, xa, xb):
-        """(x0, x1, x2) of the components along k, a and b."""
-        return (xk, xa, xb) if k == 0 else ((xa, xk, xb) if k == 1 else (xa, xb, xk))
-
-    @njit(cache=True, **INLINED)
-    def place(axis, r_tree, theta, E, r, i):
-        c, s = np.cos(theta), np.sin(theta)
-        x = axis[i, k]
-        sx = sign * (s * x)
-        E[i, k, k], E[i, k, a], E[i, k, b] = c + (1.0 - c) * x * x, 0.0, 0.0
-        E[i, a, k], E[i, a, a], E[i, a, b] = 0.0, c, sx
-        E[i, b, k], E[i, b, a], E[i, b, b] = 0.0, -sx, c
-        r[i, 0], r[i, 1], r[i, 2] = r_tree[i, 0], r_tree[i, 1], r_tree[i, 2]
-
-    @njit(cache=True, **INLINED)
-    def motion(E, r, i, m, mi, out):
-        w0, w1, w2 = m[mi, 0], m[mi, 1], m[mi, 2]
-        v = (m[mi, 3] - (r[i, 1] * w2 - r[i, 2] * w1), m[mi, 4] - (r[i, 2] * w0 - r[i, 0] * w2),
-             m[mi, 5] - (r[i, 0] * w1 - r[i, 1] * w0))
-        w = (w0, w1, w2)
-        ekk, eaa, eab, eba, ebb = E[i, k, k], E[i, a, a], E[i, a, b], E[i, b, a], E[i, b, b]
-        out[i, k] = ekk * w[k]
-        out[i, a] = eaa * w[a] + eab * w[b]
-        out[i, b] = eba * w[a] + ebb * w[b]
-        out[i, 3 + k] = ekk * v[k]
-        out[i, 3 + a] = eaa * v[a] + eab * v[b]
-        out[i, 3 + b] = eba * v[a] + ebb * v[b]
-
-    @njit(cache=True, **INLINED)
-    def force_add(E, r, i, f, out, p):
-        ekk, eaa, eab, eba, ebb = E[i, k, k], E[i, a, a], E[i, a, b], E[i, b, a], E[i, b, b]
-        n = in_order(ekk * f[i, k], eaa * f[i, a] + eba * f[i, b], eab * f[i, a] + ebb * f[i, b])
-        g = in_order(ekk * f[i, 3 + k], eaa * f[i, 3 + a] + eba * f[i, 3 + b],
-                     eab * f[i, 3 + a] + ebb * f[i, 3 + b])
-        out[p, 0] += n[0] + r[i, 1] * g[2] - r[i, 2] * g[1]
-        out[p, 1] += n[1] + r[i, 2] * g[0] - r[i, 0] * g[2]
-        out[p, 2] += n[2] + r[i, 0] * g[1] - r[i, 1] * g[0]
-        out[p, 3] += g[0]
-        out[p, 4] += g[1]
-        out[p, 5] += g[2]
-
-    return place, motion, force_add
 
 
 @njit(cache=True, **INLINED)
@@ -292,14 +254,6 @@ def _add_joint_acceleration(axis, i, qdd, ab):
     ab[i, 0] += axis[i, 0] * qdd
     ab[i, 1] += axis[i, 1] * qdd
     ab[i, 2] += axis[i, 2] * qdd
-
-
-@njit(cache=True, **INLINED)
-def _add_bias_and_joint_acceleration(axis, ab, i, c, qdd):
-    """ab[i] (= X ab[p]) += c[i] + S qdd: _prescribed_acceleration after its transform."""
-    for k in range(6):
-        ab[i, k] += c[i, k]
-    _add_joint_acceleration(axis, i, qdd, ab)
 
 
 @njit(cache=True, **INLINED)
@@ -371,64 +325,36 @@ def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, h, i, p):
     _XT_force_add_at(E, r, i, pA, pA, p)
 
 
-_place_0, _motion_0, _force_add_0 = _coordinate_helpers(0)
-_place_1, _motion_1, _force_add_1 = _coordinate_helpers(1)
-_place_2, _motion_2, _force_add_2 = _coordinate_helpers(2)
-
-
 @njit(cache=True)
 def rnea(parent, axis, axis_index, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau):
     """Inverse dynamics tau = ID(q, v, a) under gravity g (world frame): the paper's Algorithm 1 (ID.m).
-    Bodies turning about a coordinate axis of their parent (axis_index[i] = k >= 0, Model.axis_index)
-    are placed and crossed with the nonzero entries of their rotation only (_coordinate_helpers: the
-    same values)."""
+    Bodies turning about a coordinate axis of their parent (axis_index[i] >= 0, Model.axis_index) are
+    placed by the nonzero entries of their rotation only (_coordinate_placement_at: the same values)."""
     nb = parent.shape[0]
     # forward pass: Xup, v, a and the body forces f = I a + v x* I v, root to leaves
     _root_motion(q, v, a, g, E[0], r[0], vb[0], ab[0])
     for i in range(nb):
         if i > 0:
-            p, k, theta, qd = parent[i], axis_index[i], q[idx_q(i)], v[idx_v(i)]
-            if k == 0:
-                _place_0(axis, r_tree, theta, E, r, i)
-                _motion_0(E, r, i, vb, p, vb)
-                _add_joint_velocity(axis, qd, vb, i, fb)          # fb[i] = c until the force is known
-                _motion_0(E, r, i, ab, p, ab)
-            elif k == 1:
-                _place_1(axis, r_tree, theta, E, r, i)
-                _motion_1(E, r, i, vb, p, vb)
-                _add_joint_velocity(axis, qd, vb, i, fb)
-                _motion_1(E, r, i, ab, p, ab)
-            elif k == 2:
-                _place_2(axis, r_tree, theta, E, r, i)
-                _motion_2(E, r, i, vb, p, vb)
-                _add_joint_velocity(axis, qd, vb, i, fb)
-                _motion_2(E, r, i, ab, p, ab)
+            if axis_index[i] >= 0:
+                _coordinate_placement_at(axis, axis_index, r_tree, q[idx_q(i)], E, r, i)
             else:
-                _joint_placement_at(axis, E_tree, r_tree, theta, E, r, i)
-                _joint_velocity(E, r, axis, qd, vb, p, i, fb)
-                _X_motion(E, r, i, ab, p, ab)
-            _add_bias_and_joint_acceleration(axis, ab, i, fb, a[idx_v(i)])   # ab[i] += c + S qdd
+                _joint_placement_at(axis, E_tree, r_tree, q[idx_q(i)], E, r, i)
+            p = parent[i]
+            _joint_velocity(E, r, axis, v[idx_v(i)], vb, p, i, fb)     # fb[i] = c until the force is known
+            _prescribed_acceleration(E, r, axis, ab, p, i, fb, a[idx_v(i)])
         if I[i, 3, 3] == 0.0:   # the massless links between a bone's two revolutes
-            for m in range(6):
-                fb[i, m] = 0.0
+            for k in range(6):
+                fb[i, k] = 0.0
             continue
         _I_times(I, i, ab, i, h)
-        for m in range(6):
-            fb[i, m] = h[m]
+        for k in range(6):
+            fb[i, k] = h[k]
         _I_times(I, i, vb, i, h)
         _crf_add(vb, i, h, fb)
     # backward pass: tau = S^T f, f_parent += X^T f, leaves to root
     for i in range(nb - 1, 0, -1):
-        p, k = parent[i], axis_index[i]
         tau[idx_v(i)] = axis[i, 0] * fb[i, 0] + axis[i, 1] * fb[i, 1] + axis[i, 2] * fb[i, 2]
-        if k == 0:
-            _force_add_0(E, r, i, fb, fb, p)
-        elif k == 1:
-            _force_add_1(E, r, i, fb, fb, p)
-        elif k == 2:
-            _force_add_2(E, r, i, fb, fb, p)
-        else:
-            _XT_force_add_at(E, r, i, fb, fb, p)
+        _XT_force_add_at(E, r, i, fb, fb, parent[i])
     swap_root(fb[0], tau)
     return tau
 
