@@ -203,9 +203,11 @@ def _coordinate_placement_at(axis, axis_index, r_tree, theta, E, r, i):
     """_joint_placement_at of a body whose joint turns about +-e_k (k = axis_index[i] >= 0) with E_tree[i]
     the identity: E[i] = rot(x e_k, theta)^T, x = +-1, has five nonzero entries, E[k, k] = c + (1 - c) x x
     (as the general formula rounds it), c on the other two diagonal entries and +-s x off them: the values
-    of the general product, whose other terms are exact zeros (they could only change the sign of a zero
-    sum), for five sines and cosines' worth of arithmetic instead of 45 products. Straight-line (a, b: the
-    other two axes, ascending)."""
+    of the general formula and product, without their terms that are exact zeros (those could only make
+    a zero entry -0; here every zero entry is +0), a handful of operations instead of the formula and 27
+    products. Straight-line, indices read at run time (a, b: the other two axes, ascending): three
+    versions with the indices known at compile time, and the motion and force transforms done the same
+    way, saved 0.13 us more a call for about a second more of first compile (docs/online.md)."""
     k = axis_index[i]
     a = 1 - (k > 0)
     b = 2 - (k > 1)

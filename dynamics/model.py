@@ -226,8 +226,8 @@ def body_model(layout: str | Layout, height_m: float, mass_kg: float, *, sex: st
 def coordinate_axes(axis: np.ndarray, E_tree: np.ndarray) -> np.ndarray:
     """(nb,) int64: for each revolute body i >= 1 whose joint frame is its parent's (E_tree[i] the identity)
     and whose axis is a coordinate axis (+-1 in component k, zero in the others), k; else -1 (and for the
-    root). kernels.rnea places such a body and moves vectors through it with the nonzero entries of the
-    rotation only: the same values as the general 3x3 products, whose other terms are exact zeros."""
+    root). kernels.rnea places such a body from the nonzero entries of its rotation only (the same values
+    as the general formula and product, whose other terms are exact zeros)."""
     out = np.full(len(axis), -1, dtype=np.int64)
     for i in range(1, len(axis)):
         nonzero = np.flatnonzero(axis[i] != 0.0)
