@@ -198,6 +198,33 @@ def _joint_placement_at(axis, E_tree, r_tree, theta, E, r, i):
     r[i, 0], r[i, 1], r[i, 2] = r_tree[i, 0], r_tree[i, 1], r_tree[i, 2]
 
 
+@njit(cache=True, inline="always")
+def _coordinate_placement_at(axis, axis_index, r_tree, theta, E, r, i):
+    """_joint_placement_at of a body whose joint turns about +-e_k (k = axis_index[i] >= 0) with E_tree[i]
+    the identity: E[i] = rot(x e_k, theta)^T, x = +-1, has five nonzero entries, E[k, k] = c + (1 - c) x x
+    (as the general formula rounds it), c on the other two diagonal entries and +-s x off them: the values
+    of the general formula and product, without their terms that are exact zeros (those could only make
+    a zero entry -0; here every zero entry is +0), a handful of operations instead of the formula and 27
+    products. Straight-line, indices read at run time (a, b: the other two axes, ascending): three
+    versions with the indices known at compile time, and the motion and force transforms done the same
+    way, saved 0.13 us more a call for about a second more of first compile (docs/online.md)."""
+    k = axis_index[i]
+    a = 1 - (k > 0)
+    b = 2 - (k > 1)
+    c, s = np.cos(theta), np.sin(theta)
+    x = axis[i, k]
+    sx = (s * x) * (1.0 - 2.0 * (k == 1))      # E[a, b] = s x where (k, a, b) is cyclic, -s x for k = 1
+    for m in range(3):
+        for n in range(3):
+            E[i, m, n] = 0.0
+    E[i, k, k] = c + (1.0 - c) * x * x
+    E[i, a, a] = c
+    E[i, a, b] = sx
+    E[i, b, a] = -sx
+    E[i, b, b] = c
+    r[i, 0], r[i, 1], r[i, 2] = r_tree[i, 0], r_tree[i, 1], r_tree[i, 2]
+
+
 @njit(cache=True, **INLINED)
 def _joint_velocity(E, r, axis, qd, vb, p, i, c):
     """Revolute joint i, forward pass: vb[i] = X vb[p] + vJ, c[i] = vb[i] x vJ, with vJ = S qd (S = [s; 0])."""
@@ -301,14 +328,19 @@ def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, h, i, p):
 
 
 @njit(cache=True)
-def rnea(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau):
-    """Inverse dynamics tau = ID(q, v, a) under gravity g (world frame): the paper's Algorithm 1 (ID.m)."""
+def rnea(parent, axis, axis_index, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau):
+    """Inverse dynamics tau = ID(q, v, a) under gravity g (world frame): the paper's Algorithm 1 (ID.m).
+    Bodies turning about a coordinate axis of their parent (axis_index[i] >= 0, Model.axis_index) are
+    placed by the nonzero entries of their rotation only (_coordinate_placement_at: the same values)."""
     nb = parent.shape[0]
     # forward pass: Xup, v, a and the body forces f = I a + v x* I v, root to leaves
     _root_motion(q, v, a, g, E[0], r[0], vb[0], ab[0])
     for i in range(nb):
         if i > 0:
-            _joint_placement_at(axis, E_tree, r_tree, q[idx_q(i)], E, r, i)
+            if axis_index[i] >= 0:
+                _coordinate_placement_at(axis, axis_index, r_tree, q[idx_q(i)], E, r, i)
+            else:
+                _joint_placement_at(axis, E_tree, r_tree, q[idx_q(i)], E, r, i)
             p = parent[i]
             _joint_velocity(E, r, axis, v[idx_v(i)], vb, p, i, fb)     # fb[i] = c until the force is known
             _prescribed_acceleration(E, r, axis, ab, p, i, fb, a[idx_v(i)])
@@ -476,10 +508,10 @@ def crba(parent, axis, E_tree, r_tree, I, q, E, r, IC, T, h, M):
 
 
 @njit(cache=True)
-def rnea_batch(parent, axis, E_tree, r_tree, I, Q, V, A, g, E, r, vb, ab, fb, h, TAU):
+def rnea_batch(parent, axis, axis_index, E_tree, r_tree, I, Q, V, A, g, E, r, vb, ab, fb, h, TAU):
     """RNEA over T frames: TAU[t] = ID(Q[t], V[t], A[t])."""
     for t in range(Q.shape[0]):
-        rnea(parent, axis, E_tree, r_tree, I, Q[t], V[t], A[t], g, E, r, vb, ab, fb, h, TAU[t])
+        rnea(parent, axis, axis_index, E_tree, r_tree, I, Q[t], V[t], A[t], g, E, r, vb, ab, fb, h, TAU[t])
     return TAU
 
 
@@ -602,19 +634,20 @@ _STATE = (_VEC, _VEC, _VEC, _VEC)   # q, v, a or tau, gravity
 _RNEA_DATA = (_array(3), _array(2), _array(2), _array(2), _array(2), _VEC, _VEC)
 _ABA_DATA = (_array(3), _array(2), _array(2), _array(2), _array(3), _array(2), _array(2), _VEC, _VEC,
              _array(2), _array(2), _array(2), _VEC, _VEC)
-RNEA_CHECKED_SIG = types.int64(*_MODEL, *_STATE, *_RNEA_DATA, types.float64)
+RNEA_CHECKED_SIG = types.int64(*_MODEL[:2], _array(1, types.int64, True), *_MODEL[2:], *_STATE, *_RNEA_DATA,
+                                types.float64)
 ABA_CHECKED_SIG = types.int64(*_MODEL, *_STATE, *_ABA_DATA, types.float64)
 
 
 @njit(cache=True)
-def rnea_checked(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau, quat_tol):
+def rnea_checked(parent, axis, axis_index, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau, quat_tol):
     """rnea after the shape and value checks, in one compiled call; returns -1 (tau is valid) or the code
     of the first bad argument (_first_misshapen, then first_invalid)."""
     code = _first_misshapen(parent.shape[0], q, v, a, g)
     if code < 0:
         code = first_invalid(q, v, a, g, quat_tol)
     if code < 0:
-        rnea(parent, axis, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau)
+        rnea(parent, axis, axis_index, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau)
     return code
 
 
