@@ -79,7 +79,7 @@ import numpy as np
 from numba import njit
 
 from .model import offset_lengths
-from .numba_cache import configure
+from .numba_cache import CALLEE_ONLY, configure
 
 configure()
 
@@ -134,12 +134,12 @@ def limb_plan(layout):
     return carriers, joints
 
 
-@njit(cache=True)
+@njit(cache=True, **CALLEE_ONLY)
 def _ema(old, new, w):
     return old + w * (new - old)
 
 
-@njit(cache=True)
+@njit(cache=True, **CALLEE_ONLY)
 def _share(k, lparent, bone_length, P):
     """The share by which the bone ending at joint k measures short of its calibrated length."""
     p = lparent[k]
@@ -148,7 +148,7 @@ def _share(k, lparent, bone_length, P):
     return 1.0 - measured / length if length > 0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, **CALLEE_ONLY)
 def _shrink(i, carrier, limb_joint, lparent, bone_length, P, ok, sh_mean, sh_var, sh_w):
     """(shrink, bar, sigma) of limb i: by how much its distal bones (those whose parent is in the limb)
     measure shorter than their recent lengths, as one share (0 without data), every bone's evidence
@@ -216,7 +216,7 @@ def _push_out(i, carrier, limb_joint, lparent, bone_length, P, ok, scale, sigma,
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, **CALLEE_ONLY)
 def _partner_term(dy, cov, var_o, var_s):
     """What the other limb's deviation from its recent mean, dy, tells of this one's (one coordinate of
     one joint): the regression gain cov / var_o times the share of this limb's variance it explained
@@ -228,7 +228,7 @@ def _partner_term(dy, cov, var_o, var_s):
     return min(bound, max(-bound, r2 * cov / var_o * dy))
 
 
-@njit(cache=True)
+@njit(cache=True, **CALLEE_ONLY)
 def _axes(P, carrier, pair):
     """The body's axes at positions P, for limb pair `pair` (0 arms, 1 legs), as nine scalars (rows:
     lateral, from the right limb's carrier to the left one's; up, from the hips' middle to the shoulders',
@@ -249,7 +249,7 @@ def _axes(P, carrier, pair):
     return ux, uy, uz, vx, vy, vz, uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
 
 
-@njit(cache=True)
+@njit(cache=True, **CALLEE_ONLY)
 def _twin_fit(i, n, ring, head, count, skip, twin, twin_fit):
     """At the onset of limb i's occlusion: what the other limb's mirror image (its offsets in the body's
     axes, the lateral one negated) some frames ago, plus a constant, says of this limb's offsets, and how
@@ -269,41 +269,43 @@ def _twin_fit(i, n, ring, head, count, skip, twin, twin_fit):
     twin_fit[i, 1] = 0.0
     if lmax < 0 or n == 0:
         return
+    # one pass over the fit window per lag: its error's spread, and its sum kept (in twin[i, 1], while the
+    # lag is the best so far, in twin[i, 0]) for the constant and the check frames below
     best, lag = np.inf, 0
     for g in range(lmax + 1):
         err = 0.0
-        for m in range(n):
-            for j in range(3):
-                sign = -1.0 if j == 0 else 1.0
-                s1 = 0.0
-                s2 = 0.0
-                for k in range(TWIN_CHECK, TWIN_CHECK + TWIN_WINDOW):
-                    e = ring[(a - k) % RING, i, 3 * m + j] - sign * ring[(a - k - g) % RING, o, 3 * m + j]
-                    s1 += e
-                    s2 += e * e
-                err += s2 / TWIN_WINDOW - (s1 / TWIN_WINDOW) ** 2
+        for col in range(3 * n):
+            sign = -1.0 if col % 3 == 0 else 1.0
+            s1 = 0.0
+            s2 = 0.0
+            for k in range(TWIN_CHECK, TWIN_CHECK + TWIN_WINDOW):
+                e = ring[(a - k) % RING, i, col] - sign * ring[(a - k - g) % RING, o, col]
+                s1 += e
+                s2 += e * e
+            twin[i, 1, col] = s1
+            err += s2 / TWIN_WINDOW - (s1 / TWIN_WINDOW) ** 2
+        if err < best or g == 0:        # (the sums of lag 0 kept even where its error is not a number)
+            for col in range(3 * n):
+                twin[i, 0, col] = twin[i, 1, col]
         if err < best:
             best, lag = err, g
     miss = 0.0                      # the twin's error on the check frames, and the fit window's mean's
     spread = 0.0
-    for m in range(n):
-        for j in range(3):
-            sign = -1.0 if j == 0 else 1.0
-            s1 = 0.0
-            s2 = 0.0
-            for k in range(TWIN_CHECK, TWIN_CHECK + TWIN_WINDOW):
-                s1 += ring[(a - k) % RING, i, 3 * m + j] - sign * ring[(a - k - lag) % RING, o, 3 * m + j]
-                s2 += ring[(a - k) % RING, i, 3 * m + j]
-            b, mu = s1 / TWIN_WINDOW, s2 / TWIN_WINDOW
-            for k in range(TWIN_CHECK):
-                x = ring[(a - k) % RING, i, 3 * m + j]
-                y = sign * ring[(a - k - lag) % RING, o, 3 * m + j]
-                miss += (x - y - b) ** 2
-                spread += (x - mu) ** 2
-                s1 += x - y
-            twin[i, 0, 3 * m + j] = s1 / (TWIN_WINDOW + TWIN_CHECK)
-            twin[i, 1, 3 * m + j] = (ring[a % RING, i, 3 * m + j] - sign * ring[(a - lag) % RING, o, 3 * m + j]
-                                     - twin[i, 0, 3 * m + j])
+    for col in range(3 * n):
+        sign = -1.0 if col % 3 == 0 else 1.0
+        s1 = twin[i, 0, col]
+        s2 = 0.0
+        for k in range(TWIN_CHECK, TWIN_CHECK + TWIN_WINDOW):
+            s2 += ring[(a - k) % RING, i, col]
+        b, mu = s1 / TWIN_WINDOW, s2 / TWIN_WINDOW
+        for k in range(TWIN_CHECK):
+            x = ring[(a - k) % RING, i, col]
+            y = sign * ring[(a - k - lag) % RING, o, col]
+            miss += (x - y - b) ** 2
+            spread += (x - mu) ** 2
+            s1 += x - y
+        twin[i, 0, col] = s1 / (TWIN_WINDOW + TWIN_CHECK)
+        twin[i, 1, col] = ring[a % RING, i, col] - sign * ring[(a - lag) % RING, o, col] - twin[i, 0, col]
     if spread <= 1e-12:
         return
     twin_fit[i, 0] = lag
