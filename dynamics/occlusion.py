@@ -312,7 +312,7 @@ def _twin_fit(i, n, ring, head, count, skip, twin, twin_fit):
     twin_fit[i, 1] = max(0.0, 1.0 - miss / spread)
 
 
-@njit(cache=True)
+@njit(cache=True, **CALLEE_ONLY)
 def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, published, t, dt, horizon, revert,
               carry_time, mean_time, prev, prev2, nprev, cprev, frozen_n, shrunk_n, noise, speed, sh_mean, sh_var,
               sh_w, sh_fast, sh_fast_var, on, kind, t0, latched, quiet, was, mean, vel, last, tlast, seen, cov, var_o,
@@ -565,6 +565,12 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
         was[i] = on[i]
 
 
+
+# fill_occlusions calls limb_step from Python, the online step through a native pointer (dynamics.stage_call):
+# limb_step itself is built without the Python and C wrappers of its 46 arguments, which no pointer uses
+# (0.4 s of the first start's compile), and this second dispatcher of the same function has them
+_limb_step_py = njit(cache=True)(limb_step.py_func)
+
 def _offset_stats(off: np.ndarray, other: np.ndarray, t: np.ndarray, mean_time: float):
     """(mean, velocity, partner gain, other's mean, bound) of the trusted offsets `off` (n, m, 3) at times t
     (n,), the last of them nearest, and of the other limb's offsets `other` at the same frames: weighted
@@ -613,7 +619,7 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
     for n in range(T):
         dt = t[n] - t[n - 1] if n > 0 else 0.0
         frame = Pn[n].copy()
-        limb_step(carrier, limb_joint, parents, lengths, frame, ok[n], inferred[n],
+        _limb_step_py(carrier, limb_joint, parents, lengths, frame, ok[n], inferred[n],
                   Pn[n - 1] if n > 0 else Pn[0], t[n], dt, horizon, revert, carry, mean_time, prev, prev2, nprev,
                   cprev, frozen_n, shrunk_n, noise, speed, sh_mean, sh_var, sh_w, sh_fast, sh_fast_var, on, kind, t0,
                   latched, quiet, was,
