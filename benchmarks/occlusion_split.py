@@ -87,7 +87,7 @@ def predict_only(case, settings, events):
     for n in range(first, T):
         dt = t[n] - t[n - 1] if n > first else 0.0
         frame = P_all[n].copy()
-        oc.limb_step(CARRIER, LIMB_JOINT, parents, lengths, frame, ok, inf, P_all[n - 1] if n > first else P_all[n],
+        oc._limb_step_py(CARRIER, LIMB_JOINT, parents, lengths, frame, ok, inf, P_all[n - 1] if n > first else P_all[n],
                      t[n], dt, settings.occlusion_horizon, settings.occlusion_revert, settings.occlusion_carry,
                      settings.occlusion_mean,
                      *(st[k] for k in order), occl, quiet)

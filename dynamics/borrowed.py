@@ -154,8 +154,21 @@ class Borrowing:
         entry = self._entry
         if entry is None:
             self.dispatcher.compile(self.sig)
-            entry = self._entry = self.dispatcher.overloads[self.sig].entry_point
+            overload = self.dispatcher.overloads[self.sig]
+            if not _owned(overload.signature.return_type):
+                # a view of a borrowed argument is a plain array with no owner: boxed, it would point into
+                # the caller's array without keeping it alive
+                raise TypeError(f"{self.dispatcher.py_func.__name__}: returns {overload.signature.return_type}, "
+                                f"which may view a borrowed argument; return None, a scalar or a borrowed array")
+            entry = self._entry = overload.entry_point
         return entry(*args)
+
+
+def _owned(typ) -> bool:
+    """Whether a value of this type, returned to Python, owns or copies what it holds (no plain array)."""
+    if isinstance(typ, types.BaseTuple):
+        return all(_owned(t) for t in typ)
+    return isinstance(typ, BorrowedArray) or not isinstance(typ, types.Array)
 
 
 def _check(typ):

@@ -397,7 +397,7 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
     (J, 4) the running per-axis noise scale squared at Z_REF of e, that of its bones' length changes (of a
     joint on one bone: along its bone), the per-axis ones of rho (its own departure) and of rho - e (its
     neighbours' interpolated departure), run (J,) frames
-    in a row blamed, e_last (J, 3) the departure at the last blamed frame. Scratch: rho, e (J, 3), ray
+    in a row blamed, e_last (J, 6) the departure and the measurement at the last blamed frame. Scratch: rho, e (J, 3), ray
     (J, 3), thr (J, 2) (the thresholds, squared), r2, gain (J,), lr2 (J, 5), judged (J,). Returns whether
     any joint jumped."""
     J = P.shape[0]
@@ -491,7 +491,6 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
     # evidence over the neighbourhood: what taking k out explains (its own residual, and its share of its
     # judged neighbours' residuals, which it enters with their weight for it, and the length change of
     # the bone it shares with them)
-    any_jump = False
     for k in range(J):
         gain[k] = -1.0
         if not judged[k] or r2[k] <= 1.0:
@@ -558,7 +557,6 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
                 e_last[k, j] = e[k, j]
         elif run[k] > 0:
             run[k] = frames + 1 if run[k] >= frames else 0
-        any_jump = any_jump or jumped[k]
     # learn the noise scale from the joints judged clean whose neighbourhood is clean too
     for k in range(J):
         if not judged[k] or jumped[k]:

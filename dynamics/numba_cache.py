@@ -13,6 +13,8 @@ import os
 import tempfile
 from pathlib import Path
 
+import types
+
 import numba
 
 # njit options of a kernel only ever called from other compiled code: numba then builds no Python-callable
@@ -28,6 +30,17 @@ CALLEE_ONLY = dict(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 # decrement per call that numba's pruning leaves: ABA 40 % slower), so helpers called that way stay
 # inline="always". Callee-only: never call one from Python (see CALLEE_ONLY).
 INLINED = dict(forceinline=True, **CALLEE_ONLY)
+
+
+def python_twin(kernel, name: str):
+    """A second dispatcher of a CALLEE_ONLY kernel's Python function, with the wrappers the kernel was built
+    without, for its Python callers. It is renamed: numba names a function's cache files by its qualname
+    and keys their entries by signature only, so a twin of the same name would load the kernel's
+    wrapperless entry for a signature both were compiled for, and crash."""
+    f = kernel.py_func
+    twin = types.FunctionType(f.__code__, f.__globals__, name, f.__defaults__, f.__closure__)
+    twin.__qualname__ = name
+    return numba.njit(cache=True)(twin)
 
 
 def _writable(path: Path) -> bool:

@@ -79,7 +79,7 @@ import numpy as np
 from numba import njit
 
 from .model import offset_lengths
-from .numba_cache import CALLEE_ONLY, configure
+from .numba_cache import CALLEE_ONLY, configure, python_twin
 
 configure()
 
@@ -525,8 +525,10 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
                 skip = min(RING, max(0, int(np.floor((t - dt - tlast[i]) / dt + 0.5)))) if dt > 0 else 0
                 _twin_fit(i, np.int64(n), ring, head, ring_n[1], np.int64(skip), twin, twin_fit)
             # the other limb's mirror image, twin_fit[i, 0] frames ago, in the body's axes now; taken by the
-            # share of the check frames' variance it predicted before the onset
-            gain = twin_fit[i, 1] if partner else 0.0
+            # share of the check frames' variance it predicted before the onset; only with the body's axes
+            # measured (both shoulders and both hips usable: _axes of a missing one points anywhere)
+            axes = ok[carrier[0]] and ok[carrier[1]] and ok[carrier[2]] and ok[carrier[3]]
+            gain = twin_fit[i, 1] if partner and axes else 0.0
             lag = int(twin_fit[i, 0])
             ux, uy, uz, vx, vy, vz, wx, wy, wz = _axes(P, carrier, i // 2)
             for m in range(n):
@@ -569,7 +571,7 @@ def limb_step(carrier, limb_joint, lparent, bone_length, P, ok, inferred, publis
 # fill_occlusions calls limb_step from Python, the online step through a native pointer (dynamics.stage_call):
 # limb_step itself is built without the Python and C wrappers of its 46 arguments, which no pointer uses
 # (0.4 s of the first start's compile), and this second dispatcher of the same function has them
-_limb_step_py = njit(cache=True)(limb_step.py_func)
+_limb_step_py = python_twin(limb_step, "_limb_step_py")
 
 def _offset_stats(off: np.ndarray, other: np.ndarray, t: np.ndarray, mean_time: float):
     """(mean, velocity, partner gain, other's mean, bound) of the trusted offsets `off` (n, m, 3) at times t

@@ -193,6 +193,8 @@ class Orientation:
 
     def measured(self, P: np.ndarray, ok: np.ndarray, joints: np.ndarray) -> np.ndarray:
         """Orientations for measured positions P (J, 3) usable where ok (J,), published as `joints`."""
+        if not P.flags.writeable:       # of the kernel's (writable) field type; calibration frames only
+            P = P.copy()
         self.R_prev[:] = self.R
         return _orient_measured()(*self._args, self._pelvis, P, ok, joints, self.R_prev, self.R, self.O, self.out,
                                self.out)

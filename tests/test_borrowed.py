@@ -123,3 +123,29 @@ def test_a_body_dropped_and_collected_while_another_steps(nrt_stats):
     del pipe, state
     gc.collect()
     assert all(r() is None for r in fields)     # and they go with it: none leaked
+
+
+def test_a_borrowed_argument_is_never_returned_as_an_unowned_view():
+    @numba.njit
+    def tail(a):
+        return a[1:]
+
+    with pytest.raises(TypeError, match="may view a borrowed argument"):
+        Borrowing(tail, (borrowed(numba.float64[::1]),))(np.arange(4.0))
+
+
+def test_read_only_frames_run_through_calibration_and_the_step():
+    from physkel.dynamics.frames import Body, Frame
+    from physkel.dynamics.online import OnlineSettings, Pipeline
+    from physkel.dynamics.warm import _person
+
+    frames = _person("kinect_v2")
+    pipe, twin = Pipeline(OnlineSettings(), "kinect_v2"), Pipeline(OnlineSettings(), "kinect_v2")
+    for f in frames:
+        b = f.bodies[0]
+        P = np.frombuffer(np.ascontiguousarray(b.positions).tobytes(), np.float64).reshape(b.positions.shape)
+        assert not P.flags.writeable
+        got = pipe.step(Frame(f.t, (Body(b.id, P, b.state),))).bodies[0]
+        want = twin.step(Frame(f.t, (Body(b.id, P.copy(), b.state),))).bodies[0]
+        np.testing.assert_array_equal(got.joints, want.joints)
+        np.testing.assert_array_equal(got.orient, want.orient)
