@@ -11,7 +11,8 @@ Each class's online error (summed over its frame-joints, mm) is printed as a sha
 all occluded frame-joints of the family, so the four shares add up to the pooled ratio to raw; the raw
 error of each class is printed beside it (what the class could at most win back).
 
-`predict-only`: the stage's prediction formula (dynamics.occlusion, limb_step) with perfect knowledge of
+`predict-only`: the stage's prediction formula without its twin term (dynamics.occlusion, limb_step, less
+the other limb's lagged mirror image that _twin_fit weighs), with perfect knowledge of
 the corrupted frames: the running statistics learnt by limb_step itself on the uncorrupted measurement
 (the sweep's `noisy`) up to the frame before each event, then the limb's offsets from its (measured)
 carrier predicted over the event's frames, and scored on its modelled joints against the truth, as a

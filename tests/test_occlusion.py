@@ -147,9 +147,14 @@ WALK_STARTS, WALK_LENGTH = (60, 150, 300, 450), 30      # frames (30 Hz): four 1
 def walk():
     """CMU 01_01 (23 s of optical mocap: walking, turning, climbing) 2.5 m from the sensor with 3 mm of
     jitter, as tests/test_jumps.py places it: what the sensor saw, before any occlusion."""
-    if not CLIP_01_01.exists():
-        pytest.skip(f"{CLIP_01_01} not present")
-    rec = read_recording(CLIP_01_01)
+    return _placed(CLIP_01_01)
+
+
+def _placed(clip):
+    """A shared clip's recording, and its joints placed 2.5 m from the sensor with 3 mm of jitter."""
+    if not clip.exists():
+        pytest.skip(f"{clip} not present")
+    rec = read_recording(clip)
     P = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
     P += np.array([0.0, 0.0, 2.5]) - np.nanmean(P[:, KINECT_V2.root], axis=0)
     P += np.random.default_rng(0).normal(0.0, 0.003, P.shape)
@@ -309,13 +314,7 @@ CLIP_16_15 = SHARED_DATA / "mocap/cmu/cmu_daz_jaanga/16_15.bvh"
 @pytest.fixture(scope="module")
 def walk_16_15():
     """CMU 16_15 (3.9 s of a walk) placed 2.5 m from the sensor with 3 mm of jitter, as `walk` is."""
-    if not CLIP_16_15.exists():
-        pytest.skip(f"{CLIP_16_15} not present")
-    rec = read_recording(CLIP_16_15)
-    P = np.stack([f.bodies[0].positions for f in rec.frames]).astype(np.float64)
-    P += np.array([0.0, 0.0, 2.5]) - np.nanmean(P[:, KINECT_V2.root], axis=0)
-    P += np.random.default_rng(0).normal(0.0, 0.003, P.shape)
-    return rec, P
+    return _placed(CLIP_16_15)
 
 
 @pytest.mark.parametrize("start", [70, 80])
