@@ -91,6 +91,18 @@ class Collector:
         return False
 
 
+def wait_listening(port: int, timeout: float = 60.0) -> bool:
+    """True once something accepts TCP connections on 127.0.0.1:port (a subprocess's server is up)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+            return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
 def wait_alive(s: zenoh.Session, sensor: str, timeout: float = 30.0) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:

@@ -19,7 +19,7 @@ import pytest
 from PIL import Image
 from websockets.sync.client import connect
 
-from service_helpers import REPO, endpoint, free_port, physkel, session, terminate, wait_alive
+from service_helpers import REPO, endpoint, free_port, physkel, session, terminate, wait_alive, wait_listening
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 SAMPLE = REPO / "service/samples/Ges01_wavehand.csv"
@@ -110,6 +110,7 @@ def test_the_page_draws_live_skeletons_from_the_daemon_with_nothing_from_off_the
         s = session(connect=[endpoint(zport)])
         try:
             assert wait_alive(s, "viewtest", timeout=120)   # a first run compiles the kernels
+            assert wait_listening(hport)
         finally:
             s.close()
         browser, devtools_url = start_chromium(tmp_path / "profile")
@@ -213,6 +214,7 @@ def test_forged_frames_never_reach_the_page_and_valid_ones_keep_coming():
                             msgpack.packb({"state": "running", "fps": float("nan")})]
             binary: list[bytes] = []
             texts: list[str] = []
+            assert wait_listening(hport)                  # the viewer's HTTP server may start after the daemon
             with connect(f"ws://127.0.0.1:{hport}/ws", open_timeout=20) as ws:
                 def take(seconds):
                     end = time.monotonic() + seconds
