@@ -102,7 +102,7 @@ def rnea(model: Model, data: Data, q, v, a, gravity) -> np.ndarray:
 
 
 def rnea_unchecked(model: Model, data: Data, q, v, a, g) -> np.ndarray:
-    return K.rnea(*data.rnea_model_args, q, v, a, g, *data.rnea_args)
+    return K.rnea_py(*data.rnea_model_args, q, v, a, g, *data.rnea_args)
 
 
 def aba(model: Model, data: Data, q, v, tau, gravity) -> np.ndarray:

@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit, types
 
 from .dofs import idx_q, idx_v, root_component, swap_root
-from .numba_cache import INLINED, configure
+from .numba_cache import CALLEE_ONLY, INLINED, configure, python_twin
 from .rotations import axis_angle_to_rot, axis_angle_rot, quat_to_rot
 
 configure()
@@ -327,7 +327,9 @@ def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, h, i, p):
     _XT_force_add_at(E, r, i, pA, pA, p)
 
 
-@njit(cache=True)
+# the online step's stages call rnea and aba_hybrid through a pointer (dynamics.stage_call) and compiled
+# code calls them directly: no Python or C wrapper; Python calls rnea_py (numba_cache.python_twin)
+@njit(cache=True, **CALLEE_ONLY)
 def rnea(parent, axis, axis_index, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau):
     """Inverse dynamics tau = ID(q, v, a) under gravity g (world frame): the paper's Algorithm 1 (ID.m).
     Bodies turning about a coordinate axis of their parent (axis_index[i] >= 0, Model.axis_index) are
@@ -359,6 +361,9 @@ def rnea(parent, axis, axis_index, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, 
         _XT_force_add_at(E, r, i, fb, fb, parent[i])
     swap_root(fb[0], tau)
     return tau
+
+
+rnea_py = python_twin(rnea, "rnea_py")     # rnea for Python callers (api.rnea_unchecked)
 
 
 @njit(cache=True)
@@ -664,7 +669,7 @@ def aba_checked(parent, axis, E_tree, r_tree, I, q, v, tau, g, E, r, vb, c, IA, 
     return code
 
 
-@njit(cache=True)
+@njit(cache=True, **CALLEE_ONLY)
 def aba_hybrid(parent, axis, E_tree, r_tree, I, q, v, a, tau, sim, g, E, r, vb, c, IA, pA, U, d, u, ab, T, h, qdd):
     """Hybrid dynamics: bodies with sim[i] get their acceleration from their torque tau (forward
     dynamics), all others follow the prescribed accelerations `a` (the root is always prescribed). The

@@ -16,6 +16,7 @@ from pathlib import Path
 import types
 
 import numba
+from numba.core import targetconfig
 
 # njit options of a kernel only ever called from other compiled code: numba then builds no Python-callable
 # and no C-callable wrapper for it (a tenth of such a kernel's first compile). Never call one from Python:
@@ -41,6 +42,51 @@ def python_twin(kernel, name: str):
     twin = types.FunctionType(f.__code__, f.__globals__, name, f.__defaults__, f.__closure__)
     twin.__qualname__ = name
     return numba.njit(cache=True)(twin)
+
+
+def _quick_flags() -> None:
+    """numba's compile options (`TargetConfig`, its `Flags`) hashed and compared the same, faster. numba looks
+    an overload's implementation up in a cache keyed by them on every typing of a call or operator (some
+    75,000 times over the online kernels' first compile), and each hash and comparison built a dict of all 50
+    options through their properties: about 1 s of the first start's CPU. The hash is numba's own, which
+    depends on the option names only (it sorts the dict's keys), so it is computed once per class; two
+    configs compare equal when their values, defaults filled in, are equal, as numba's comparison says.
+    Left as numba has it if that no longer holds (another numba version)."""
+    config = targetconfig.TargetConfig
+    if getattr(config, "_physkel_quick", False):
+        return
+    numba_hash, numba_eq = config.__hash__, config.__eq__
+    hashes, defaults = {}, {}
+
+    def quick_hash(self):
+        cls = type(self)
+        h = hashes.get(cls)
+        if h is None:
+            h = hashes[cls] = numba_hash(self)
+        return h
+
+    def quick_eq(self, other):
+        cls = type(self)
+        if type(other) is not cls:
+            return numba_eq(self, other)
+        if self._values == other._values:
+            return True
+        d = defaults.get(cls)
+        if d is None:
+            d = defaults[cls] = {k: o.default for k, o in cls.options.items()}
+        return {**d, **self._values} == {**d, **other._values}
+
+    from numba.core.compiler import Flags
+
+    a, b = Flags(), Flags()
+    b.no_cpython_wrapper = True
+    a_values, b_values = a.values(), b.values()
+    if (hash(tuple(sorted(a_values))) == hash(tuple(sorted(b_values))) and sorted(a_values) == sorted(a.options)
+            and a_values == {k: o.default for k, o in a.options.items()} and a_values != b_values):
+        config.__hash__, config.__eq__, config._physkel_quick = quick_hash, quick_eq, True
+
+
+_quick_flags()
 
 
 def _writable(path: Path) -> bool:

@@ -121,6 +121,9 @@ def test_hybrid_aba_solves_the_simulated_subtrees_and_keeps_the_prescribed(tmp_p
     """aba_hybrid: prescribed DOFs keep their accelerations, simulated sub-trees get the accelerations whose
     inverse dynamics (Pinocchio's RNEA) gives back their torques."""
     from physkel.dynamics import kernels
+    from physkel.dynamics.numba_cache import python_twin
+
+    aba_hybrid = python_twin(kernels.aba_hybrid, "_aba_hybrid_test")    # the kernel has no Python wrapper
     model = dynamics.body_model("kinect_v2", 1.75, 70.0)
     data = dynamics.Data(model)
     pm, pd = pinocchio_model(model, tmp_path)
@@ -140,8 +143,8 @@ def test_hybrid_aba_solves_the_simulated_subtrees_and_keeps_the_prescribed(tmp_p
     rng = np.random.default_rng(5)
     for q, v, a in random_states(model, rng, 50):
         tau = rng.normal(0, 20, model.nv)
-        kernels.aba_hybrid(*data.model_args, q, v, a, tau, sim, GRAVITY, data.E, data.r, data.v, data.c, data.IA,
-                           data.pA, data.U, data.d, data.u, data.a, data.T, data.h, qdd)
+        aba_hybrid(*data.model_args, q, v, a, tau, sim, GRAVITY, data.E, data.r, data.v, data.c, data.IA,
+                   data.pA, data.U, data.d, data.u, data.a, data.T, data.h, qdd)
         np.testing.assert_array_equal(qdd[~dof], a[~dof])
         back = pin.rnea(pm, pd, q, v, qdd)
         assert rel(back[dof], tau[dof]) < 1e-10
