@@ -80,9 +80,9 @@ def _quick_flags() -> None:
 
     a, b = Flags(), Flags()
     b.no_cpython_wrapper = True
-    a_values, b_values = a.values(), b.values()
-    if (hash(tuple(sorted(a_values))) == hash(tuple(sorted(b_values))) and sorted(a_values) == sorted(a.options)
-            and a_values == {k: o.default for k, o in a.options.items()} and a_values != b_values):
+    a_values = a.values()     # numba's hash ignores the values, its equality does not, unset options are defaults
+    if (numba_hash(a) == numba_hash(b) and numba_eq(a, b) is False and sorted(a_values) == sorted(a.options)
+            and a_values == {k: o.default for k, o in a.options.items()}):
         config.__hash__, config.__eq__, config._physkel_quick = quick_hash, quick_eq, True
 
 
