@@ -119,8 +119,9 @@ def _ik_parts(layout):
 # that both end together): the stages and the kernels they call through pointers (dynamics.stage_call)
 # wait for nothing; what one links (the IK's root frame, the orientations' frame) comes before it. numba
 # saves a function's cache index without a lock: two processes saving two overloads of one function at
-# once could lose one. kernels.rnea and kernels._I_times have two; their second comes only from the
-# calibration unit (this process, after every part), so no two saves of one function overlap: keep it so
+# once could lose one. kernels._I_times has two, both compiled by the aba_hybrid unit; kernels.rnea's
+# second (plain arrays, for rnea_checked) comes from dynamics.api's warm-up, in this process once the
+# other is gone, so no two saves of one function overlap: keep it so
 _PARTS = (
     Unit("aba_hybrid", "forward dynamics", (), _callee("aba_hybrid")),
     Unit("jumps", "inverse kinematics", (), _callee("jump_step")),
