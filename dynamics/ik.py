@@ -33,7 +33,8 @@ class IKPlan:
     a1: np.ndarray
     a2: np.ndarray
     d0: np.ndarray
-    arc: np.ndarray          # (nbones, 7) what solve_bone needs of a1, a2 and d0 alone (_arcs)
+    arc: np.ndarray          # (nbones, 8) what solve_bone needs of a1, a2 and d0 alone (_arcs), then 1.0
+                             # where a1 is +-e_z (the bone's own path in ik_frame, _solve_z), else 0.0
     pelvis: np.ndarray       # (6,) root joint, then the PELVIS joints of the layout
 
 
@@ -63,8 +64,9 @@ def _arcs(a1: np.ndarray, a2: np.ndarray, d0: np.ndarray) -> np.ndarray:
     """Per bone, the constants of its second angle's equation (solve_bone): e = a2 x d0 (so that
     R(a2, t2) d0 = cos t2 d0 + sin t2 e), then r, cos phi, sin phi and phi with a1 . R(a2, t2) d0 =
     r cos(t2 - phi). The same operations in the same order as solve_bone did them every frame (libm's
-    atan2 and sqrt through math, as numba calls them), so the same bits."""
-    out = np.zeros((len(d0), 7))
+    atan2 and sqrt through math, as numba calls them), so the same bits. Last, 1.0 where a1 is the z axis
+    (+-0, +-0, +-1) exactly (ik_frame solves and places such a bone without the products by a1's zeros)."""
+    out = np.zeros((len(d0), 8))
     for n in range(len(d0)):
         a10, a11, a12 = (float(x) for x in a1[n])
         a20, a21, a22 = (float(x) for x in a2[n])
@@ -75,7 +77,8 @@ def _arcs(a1: np.ndarray, a2: np.ndarray, d0: np.ndarray) -> np.ndarray:
         A = a10 * b0 + a11 * b1 + a12 * b2
         B = a10 * e0 + a11 * e1 + a12 * e2
         r = math.sqrt(A * A + B * B)
-        out[n] = e0, e1, e2, r, A / r, B / r, math.atan2(B, A)
+        out[n, :7] = e0, e1, e2, r, A / r, B / r, math.atan2(B, A)
+        out[n, 7] = float(a10 == 0.0 and a11 == 0.0 and abs(a12) == 1.0)
     return out
 
 
@@ -160,6 +163,57 @@ def _arm(sign, t2, err, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel,
     return (t1 - t1p) ** 2 + err, t1, x, y, ct, st
 
 
+@njit(cache=True, **INLINED)
+def _solve_z(u0, u1, u2, a10, a11, a12, b0, b1, b2, e0, e1, e2, r, cphi, sphi, phi, t1p, t2p):
+    """solve_bone for a bone whose first axis a1 is the z axis ((+-0, +-0, a12), a12 = +-1): the same
+    values without the products by a1's zero entries, which are exact zeros: a1 . u is a12 u2, u's part
+    across a1 is (u0, u1, +0) (u2 - (a12 u2) a12 is u2 - u2 = +0), and so is w's in _arm_z. A sum that
+    drops an exact zero term can differ only in the sign of a zero result, and those reach atan2 (whose
+    angle for y = +-0 depends on the sign) only through y: where a y that decided the solution is zero, the
+    cosine returned is 0.0, and the caller takes solve_bone's path wherever the cosine or sine returned is
+    zero (a zero c1 or s1 in the bone's frame too). The singular direction takes solve_bone's own branch."""
+    if np.sqrt(u0 * u0 + u1 * u1) < SINGULAR_SIN:
+        return solve_bone(u0, u1, u2, a10, a11, a12, b0, b1, b2, e0, e1, e2, r, cphi, sphi, phi, t1p, t2p)
+    cdel = min(1.0, max(-1.0, (a12 * u2) / r))
+    sdel = np.sqrt(1.0 - cdel * cdel)
+    delta = np.arccos(cdel)
+    tp, tm = _nearest(phi + 1.0 * delta, t2p), _nearest(phi + -1.0 * delta, t2p)
+    ep, em = (tp - t2p) ** 2, (tm - t2p) ** 2
+    # the order and the early returns of solve_bone
+    if ep <= em:
+        cp, t1, xp, yp, ctp, stp = _arm_z(1.0, ep, a12, b0, b1, e0, e1, cphi, sphi, cdel, sdel, u0, u1, t1p)
+        if cp < np.inf and em >= cp:
+            n = np.sqrt(xp * xp + yp * yp)
+            return t1, tp, xp / n, yp / n, ctp, stp
+        cm, t1m, xm, ym, ctm, stm = _arm_z(-1.0, em, a12, b0, b1, e0, e1, cphi, sphi, cdel, sdel, u0, u1, t1p)
+    else:
+        cm, t1m, xm, ym, ctm, stm = _arm_z(-1.0, em, a12, b0, b1, e0, e1, cphi, sphi, cdel, sdel, u0, u1, t1p)
+        if cm < np.inf and ep > cm:
+            n = np.sqrt(xm * xm + ym * ym)
+            return t1m, tm, xm / n, ym / n, ctm, stm
+        cp, t1, xp, yp, ctp, stp = _arm_z(1.0, ep, a12, b0, b1, e0, e1, cphi, sphi, cdel, sdel, u0, u1, t1p)
+    if yp == 0.0 or ym == 0.0:      # atan2 of a signed zero decided a cost: solve_bone's (a zero cosine)
+        return t1p, t2p, 0.0, 0.0, 1.0, 0.0
+    if cm < cp or (not cp < np.inf and cm < np.inf):
+        n = np.sqrt(xm * xm + ym * ym)
+        return t1m, tm, xm / n, ym / n, ctm, stm
+    if cp < np.inf:
+        n = np.sqrt(xp * xp + yp * yp)
+        return t1, tp, xp / n, yp / n, ctp, stp
+    return t1p, t2p, 1.0, 0.0, 1.0, 0.0
+
+
+@njit(cache=True, **INLINED)
+def _arm_z(sign, err, a12, b0, b1, e0, e1, cphi, sphi, cdel, sdel, u0, u1, t1p):
+    """_arm for a1 = (+-0, +-0, a12) (_solve_z): w's part across a1 is (w0, w1, +0), so the cross product
+    with u's part is along a1 and its a1 component is a12 (w0 u1 - w1 u0)."""
+    ct, st = cphi * cdel - sign * sphi * sdel, sphi * cdel + sign * cphi * sdel
+    w0, w1 = ct * b0 + st * e0, ct * b1 + st * e1
+    y, x = a12 * (w0 * u1 - w1 * u0), w0 * u0 + w1 * u1
+    t1 = _nearest(np.arctan2(y, x), t1p)
+    return (t1 - t1p) ** 2 + err, t1, x, y, ct, st
+
+
 @njit(cache=True, inline="always")
 def _copy33(A, out):
     """out = A for 3x3 matrices, as a loop: a slice assignment compiles numba's shape-mismatch error path
@@ -240,9 +294,11 @@ def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, arc, pelvis, joi
     for n in range(bone_joint.shape[0]):
         k, p, f = bone_joint[n], bone_parent[n], parent_frame[n]     # Rb[f]: the parent bone's frame
         i1, i2 = idx_q(1 + 2 * n), idx_q(2 + 2 * n)   # bone n's bodies: 1 + 2n, 2 + 2n
-        t1, t2 = q_prev[i1], q_prev[i2]
+        t1p, t2p = q_prev[i1], q_prev[i2]
+        t1, t2 = t1p, t2p
         c1, s1, c2, s2 = np.nan, 0.0, 0.0, 0.0
         solved = False
+        z = arc[n, 7] != 0.0        # a1 is the z axis: _solve_z, and R(a1, t1) by its nonzero entries
         if use_dir[k]:
             w0, w1, w2 = dirs[k, 0], dirs[k, 1], dirs[k, 2]
         else:
@@ -254,19 +310,35 @@ def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, arc, pelvis, joi
                 u0 = (Rb[f, 0, 0] * w0 + Rb[f, 1, 0] * w1 + Rb[f, 2, 0] * w2) / nw
                 u1 = (Rb[f, 0, 1] * w0 + Rb[f, 1, 1] * w1 + Rb[f, 2, 1] * w2) / nw
                 u2 = (Rb[f, 0, 2] * w0 + Rb[f, 1, 2] * w1 + Rb[f, 2, 2] * w2) / nw
-                t1, t2, c1, s1, c2, s2 = solve_bone(u0, u1, u2, a1[n, 0], a1[n, 1], a1[n, 2], d0[n, 0], d0[n, 1],
-                                                    d0[n, 2], arc[n, 0], arc[n, 1], arc[n, 2], arc[n, 3], arc[n, 4],
-                                                    arc[n, 5], arc[n, 6], t1, t2)
+                if z:
+                    t1, t2, c1, s1, c2, s2 = _solve_z(u0, u1, u2, a1[n, 0], a1[n, 1], a1[n, 2], d0[n, 0], d0[n, 1],
+                                                      d0[n, 2], arc[n, 0], arc[n, 1], arc[n, 2], arc[n, 3],
+                                                      arc[n, 4], arc[n, 5], arc[n, 6], t1p, t2p)
+                    z = c1 != 0.0 and s1 != 0.0     # else solve_bone's signs of zero (_solve_z)
+                if not z:
+                    t1, t2, c1, s1, c2, s2 = solve_bone(u0, u1, u2, a1[n, 0], a1[n, 1], a1[n, 2], d0[n, 0],
+                                                        d0[n, 1], d0[n, 2], arc[n, 0], arc[n, 1], arc[n, 2],
+                                                        arc[n, 3], arc[n, 4], arc[n, 5], arc[n, 6], t1p, t2p)
                 solved = True
         held[k] = not solved
         q[i1], q[i2] = t1, t2
         if not solved:
             c1, s1, c2, s2 = np.cos(t1), np.sin(t1), np.cos(t2), np.sin(t2)
+            z = z and c1 != 0.0 and s1 != 0.0
         # the bone's frame Rb[n + 1] = Rb[f] R(a1, t1) R(a2, t2)
-        x00, x01, x02, x10, x11, x12, x20, x21, x22 = axis_angle_rot(a1[n, 0], a1[n, 1], a1[n, 2], c1, s1)
         y00, y01, y02, y10, y11, y12, y20, y21, y22 = axis_angle_rot(a2[n, 0], a2[n, 1], a2[n, 2], c2, s2)
-        m00, m01, m02, m10, m11, m12, m20, m21, m22 = _mul33(x00, x01, x02, x10, x11, x12, x20, x21, x22,
-                                                             y00, y01, y02, y10, y11, y12, y20, y21, y22)
+        if z:
+            # R(a1, t1) for a1 = (+-0, +-0, a12) is [[c1, -a12 s1, 0], [a12 s1, c1, 0], [0, 0, c1 + (1 - c1)]]
+            # as axis_angle_rot rounds it (its other terms are exact zeros): R(a1, t1) R(a2, t2) without them
+            ss = s1 * a1[n, 2]
+            cz = c1 + (1.0 - c1)
+            m00, m01, m02 = c1 * y00 + (-ss) * y10, c1 * y01 + (-ss) * y11, c1 * y02 + (-ss) * y12
+            m10, m11, m12 = ss * y00 + c1 * y10, ss * y01 + c1 * y11, ss * y02 + c1 * y12
+            m20, m21, m22 = cz * y20, cz * y21, cz * y22
+        else:
+            x00, x01, x02, x10, x11, x12, x20, x21, x22 = axis_angle_rot(a1[n, 0], a1[n, 1], a1[n, 2], c1, s1)
+            m00, m01, m02, m10, m11, m12, m20, m21, m22 = _mul33(x00, x01, x02, x10, x11, x12, x20, x21, x22,
+                                                                 y00, y01, y02, y10, y11, y12, y20, y21, y22)
         for i in range(3):
             g0, g1, g2 = Rb[f, i, 0], Rb[f, i, 1], Rb[f, i, 2]
             Rb[n + 1, i, 0] = g0 * m00 + g1 * m10 + g2 * m20

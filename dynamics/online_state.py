@@ -59,7 +59,7 @@ FIELDS = (
     Field("a1", ("bones", 3), F8, GIVEN, "first axis of each bone"),
     Field("a2", ("bones", 3), F8, GIVEN, "second axis of each bone"),
     Field("d0", ("bones", 3), F8, GIVEN, "rest direction of each bone"),
-    Field("arc", ("bones", 7), F8, GIVEN, "constants of each bone's second angle (dynamics.ik._arcs)"),
+    Field("arc", ("bones", 8), F8, GIVEN, "constants of each bone's second angle, its z-axis flag (dynamics.ik._arcs)"),
     Field("pelvis", ("pelvis",), I8, GIVEN, "root, then the joints that fix its frame"),
     # the layout's tree, for detection and attribution (dynamics.detector)
     Field("lparent", ("J",), I8, GIVEN, "parent joint of each layout joint (-1: the root)"),
