@@ -143,6 +143,21 @@ def _I_times(I, i, m, mi, out):
 
 
 @njit(cache=True, **INLINED)
+def _I_times_y(I, i, m, mi, out):
+    """_I_times for an inertia nonzero only where that of a mass centred on the body's y axis is
+    (Model.axis_index[i, 1] == 1): each row's nonzero terms in _I_times' order, the same values (its other
+    terms are exact zeros, which can change only the sign of a zero sum). Indices known when compiled: the
+    same with the axis read at run time saved a third as much (docs/online.md)."""
+    w0, w1, w2, l0, l1, l2 = m[mi, 0], m[mi, 1], m[mi, 2], m[mi, 3], m[mi, 4], m[mi, 5]
+    out[0] = I[i, 0, 0] * w0 + I[i, 0, 5] * l2
+    out[1] = I[i, 1, 1] * w1
+    out[2] = I[i, 2, 2] * w2 + I[i, 2, 3] * l0
+    out[3] = I[i, 3, 2] * w2 + I[i, 3, 3] * l0
+    out[4] = I[i, 4, 4] * l1
+    out[5] = I[i, 5, 0] * w0 + I[i, 5, 5] * l2
+
+
+@njit(cache=True, **INLINED)
 def _crf_add(v, i, h, out):
     """out[i] += v[i] x* h (spatial force cross product)."""
     w0, w1, w2, l0, l1, l2 = v[i, 0], v[i, 1], v[i, 2], v[i, 3], v[i, 4], v[i, 5]
@@ -200,7 +215,7 @@ def _joint_placement_at(axis, E_tree, r_tree, theta, E, r, i):
 
 @njit(cache=True, inline="always")
 def _coordinate_placement_at(axis, axis_index, r_tree, theta, E, r, i):
-    """_joint_placement_at of a body whose joint turns about +-e_k (k = axis_index[i] >= 0) with E_tree[i]
+    """_joint_placement_at of a body whose joint turns about +-e_k (k = axis_index[i, 0] >= 0) with E_tree[i]
     the identity: E[i] = rot(x e_k, theta)^T, x = +-1, has five nonzero entries, E[k, k] = c + (1 - c) x x
     (as the general formula rounds it), c on the other two diagonal entries and +-s x off them: the values
     of the general formula and product, without their terms that are exact zeros (those could only make
@@ -208,7 +223,7 @@ def _coordinate_placement_at(axis, axis_index, r_tree, theta, E, r, i):
     products. Straight-line, indices read at run time (a, b: the other two axes, ascending): three
     versions with the indices known at compile time, and the motion and force transforms done the same
     way, saved 0.13 us more a call for about a second more of first compile (docs/online.md)."""
-    k = axis_index[i]
+    k = axis_index[i, 0]
     a = 1 - (k > 0)
     b = 2 - (k > 1)
     c, s = np.cos(theta), np.sin(theta)
@@ -330,14 +345,16 @@ def _articulated_to_parent(E, r, c, U, u, d, IA, pA, T, h, i, p):
 @njit(cache=True)
 def rnea(parent, axis, axis_index, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, fb, h, tau):
     """Inverse dynamics tau = ID(q, v, a) under gravity g (world frame): the paper's Algorithm 1 (ID.m).
-    Bodies turning about a coordinate axis of their parent (axis_index[i] >= 0, Model.axis_index) are
-    placed by the nonzero entries of their rotation only (_coordinate_placement_at: the same values)."""
+    Bodies turning about a coordinate axis of their parent (axis_index[i, 0] >= 0, Model.axis_index) are
+    placed by the nonzero entries of their rotation only (_coordinate_placement_at: the same values), and
+    those whose inertia is that of a mass on their y axis (axis_index[i, 1] == 1) multiplied by its 10
+    nonzero entries (_I_times_y: the same values)."""
     nb = parent.shape[0]
     # forward pass: Xup, v, a and the body forces f = I a + v x* I v, root to leaves
     _root_motion(q, v, a, g, E[0], r[0], vb[0], ab[0])
     for i in range(nb):
         if i > 0:
-            if axis_index[i] >= 0:
+            if axis_index[i, 0] >= 0:
                 _coordinate_placement_at(axis, axis_index, r_tree, q[idx_q(i)], E, r, i)
             else:
                 _joint_placement_at(axis, E_tree, r_tree, q[idx_q(i)], E, r, i)
@@ -348,10 +365,16 @@ def rnea(parent, axis, axis_index, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, 
             for k in range(6):
                 fb[i, k] = 0.0
             continue
-        _I_times(I, i, ab, i, h)
-        for k in range(6):
-            fb[i, k] = h[k]
-        _I_times(I, i, vb, i, h)
+        if axis_index[i, 1] == 1:
+            _I_times_y(I, i, ab, i, h)
+            for k in range(6):
+                fb[i, k] = h[k]
+            _I_times_y(I, i, vb, i, h)
+        else:
+            _I_times(I, i, ab, i, h)
+            for k in range(6):
+                fb[i, k] = h[k]
+            _I_times(I, i, vb, i, h)
         _crf_add(vb, i, h, fb)
     # backward pass: tau = S^T f, f_parent += X^T f, leaves to root
     for i in range(nb - 1, 0, -1):
@@ -634,7 +657,7 @@ _STATE = (_VEC, _VEC, _VEC, _VEC)   # q, v, a or tau, gravity
 _RNEA_DATA = (_array(3), _array(2), _array(2), _array(2), _array(2), _VEC, _VEC)
 _ABA_DATA = (_array(3), _array(2), _array(2), _array(2), _array(3), _array(2), _array(2), _VEC, _VEC,
              _array(2), _array(2), _array(2), _VEC, _VEC)
-RNEA_CHECKED_SIG = types.int64(*_MODEL[:2], _array(1, types.int64, True), *_MODEL[2:], *_STATE, *_RNEA_DATA,
+RNEA_CHECKED_SIG = types.int64(*_MODEL[:2], _array(2, types.int64, True), *_MODEL[2:], *_STATE, *_RNEA_DATA,
                                 types.float64)
 ABA_CHECKED_SIG = types.int64(*_MODEL, *_STATE, *_ABA_DATA, types.float64)
 

@@ -30,7 +30,8 @@ class Model:
     rest_direction: np.ndarray  # (J, 3) unit bone direction in its parent's frame at q = 0
     parent: np.ndarray        # (nb,) int64, -1 for the root
     axis: np.ndarray          # (nb, 3) revolute axis in the body frame (row 0 unused: free-flyer)
-    axis_index: np.ndarray    # (nb,) int64: k where body i turns about +-e_k with E_tree[i] = 1, else -1
+    axis_index: np.ndarray    # (nb, 2) int64: [i, 0] k where body i turns about +-e_k with E_tree[i] = 1,
+                              # [i, 1] k where its inertia is that of a mass on e_k (coordinate_axes); else -1
     E_tree: np.ndarray        # (nb, 3, 3) fixed rotation parent -> joint frame (coordinate transform)
     r_tree: np.ndarray        # (nb, 3) joint origin in the parent body frame
     I: np.ndarray             # (nb, 6, 6) spatial inertia at the body origin, body frame
@@ -214,7 +215,7 @@ def body_model(layout: str | Layout, height_m: float, mass_kg: float, *, sex: st
 
     E_tree = np.broadcast_to(np.eye(3), (nb, 3, 3)).copy()
     arrays = dict(bone_length=length, rest_direction=direction, parent=parent, axis=axis,
-                  axis_index=coordinate_axes(axis, E_tree), E_tree=E_tree,
+                  axis_index=coordinate_axes(axis, E_tree, I), E_tree=E_tree,
                   r_tree=r_tree, I=I, body_mass=body_mass, body_com=body_com, body_joint=body_joint,
                   joint_body=joint_body, joint_offset=joint_offset)
     for a in arrays.values():
@@ -223,17 +224,33 @@ def body_model(layout: str | Layout, height_m: float, mass_kg: float, *, sex: st
                  **arrays)
 
 
-def coordinate_axes(axis: np.ndarray, E_tree: np.ndarray) -> np.ndarray:
-    """(nb,) int64: for each revolute body i >= 1 whose joint frame is its parent's (E_tree[i] the identity)
-    and whose axis is a coordinate axis (+-1 in component k, zero in the others), k; else -1 (and for the
-    root). kernels.rnea places such a body from the nonzero entries of its rotation only (the same values
-    as the general formula and product, whose other terms are exact zeros)."""
-    out = np.full(len(axis), -1, dtype=np.int64)
+def coordinate_axes(axis: np.ndarray, E_tree: np.ndarray, I: np.ndarray) -> np.ndarray:
+    """(nb, 2) int64, for kernels.rnea. Column 0: for each revolute body i >= 1 whose joint frame is its
+    parent's (E_tree[i] the identity) and whose axis is a coordinate axis (+-1 in component k, zero in the
+    others), k; else -1 (and for the root). rnea places such a body from the nonzero entries of its
+    rotation only (the same values as the general formula and product, whose other terms are exact
+    zeros). Column 1: for each body with mass whose spatial inertia I[i] is nonzero only where that of a
+    mass centred on the axis e_k with principal axes along the body's is (the diagonal, and the four
+    entries of m c x pairing the other two axes a < b: (a, 3 + b), (b, 3 + a) and their transposes), the
+    first such k; else -1 (and for massless bodies). rnea multiplies by I[i] from those 10 entries when k
+    is 1 (kernels._I_times_y: every upright segment of the template, whose centre of mass lies on the
+    body's y axis), the same values as the 36-entry product, whose other terms are exact zeros."""
+    out = np.full((len(axis), 2), -1, dtype=np.int64)
     for i in range(1, len(axis)):
         nonzero = np.flatnonzero(axis[i] != 0.0)
         if (len(nonzero) == 1 and abs(axis[i, nonzero[0]]) == 1.0
                 and np.array_equal(E_tree[i], np.eye(3))):
-            out[i] = nonzero[0]
+            out[i, 0] = nonzero[0]
+    for i in range(len(axis)):
+        if I[i, 3, 3] == 0.0:
+            continue
+        for k in range(3):
+            a, b = [j for j in range(3) if j != k]
+            pattern = np.eye(6, dtype=bool)
+            pattern[a, 3 + b] = pattern[b, 3 + a] = pattern[3 + b, a] = pattern[3 + a, b] = True
+            if not np.any(I[i][~pattern] != 0.0):
+                out[i, 1] = k
+                break
     return out
 
 

@@ -46,7 +46,7 @@ FIELDS = (
     # the model (dynamics.model) and its IK plan (dynamics.ik)
     Field("parent", ("nb",), I8, GIVEN, "parent body of each body (-1: the world)"),
     Field("axis", ("nb", 3), F8, GIVEN, "revolute axis of each body's joint"),
-    Field("axis_index", ("nb",), I8, GIVEN, "the coordinate axis a body turns about (-1: another)"),
+    Field("axis_index", ("nb", 2), I8, GIVEN, "the coordinate axes a body turns about, its mass lies on (-1: none)"),
     Field("E_tree", ("nb", 3, 3), F8, GIVEN, "fixed rotation parent -> joint frame"),
     Field("r_tree", ("nb", 3), F8, GIVEN, "fixed offset of the joint in the parent"),
     Field("I", ("nb", 6, 6), F8, GIVEN, "spatial inertia of each body"),

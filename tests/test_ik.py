@@ -171,3 +171,39 @@ def test_solve_bone_skipping_the_far_solution_chooses_as_solving_both():
             assert np.array_equal(np.array(got), np.array(want)), (n, u, t1p, t2p, got, want)
             skipped += abs(got[1] - t2p) < 0.5
     assert skipped > 1000     # the near-previous case, where the far solution is skipped, was exercised
+
+
+def _general(model):
+    """An IK of the model that solves and places every bone by solve_bone's general path (no bone marked
+    as turning first about the z axis)."""
+    ik = IK(model)
+    arc = ik.plan.arc.copy()
+    arc[:, 7] = 0.0
+    arc.flags.writeable = False
+    ik._args = (*ik._args[:6], arc, *ik._args[7:])
+    return ik
+
+
+@pytest.mark.parametrize("layout", list(LAYOUTS))
+def test_the_z_axis_bones_get_the_general_path_bits(layout):
+    model = dynamics.body_model(layout, 1.75, 70.0)
+    assert IK(model).plan.arc[:, 7].sum() >= 4        # Kinect v2: 12 of its 20 bones
+    data = dynamics.Data(model)
+    rng = np.random.default_rng(7)
+    _, Q = smooth_motion(model, T=120, amplitude=1.2)
+    # whole and signed-zero angles, where sines and cosines are exactly 0 or +-1, and the rest pose
+    special = np.tile(model.neutral(), (60, 1))
+    special[:, 7:] = rng.choice([0.0, -0.0, np.pi, -np.pi, np.pi / 2], (60, model.nq - 7))
+    special[:20, 7:] = 0.0
+    special[10:20, 3:7] = [0.0, 1.0, 0.0, 0.0]
+    P = dynamics.forward_kinematics_batch(model, data, np.concatenate([Q, special]))
+    P = np.concatenate([P, P[:120] + rng.normal(0, 0.02, P[:120].shape),
+                        rng.normal(0, 0.5, (60,) + P.shape[1:])])
+    P[rng.random(P.shape[:2]) < 0.05] = np.nan          # missing joints: their angles held
+    for q0 in (None, rng.uniform(-4, 4, model.nq)):
+        if q0 is not None:
+            q0[3:7] /= np.linalg.norm(q0[3:7])
+        Q1, held1 = IK(model).solve(P, q0=q0)
+        Q2, held2 = _general(model).solve(P, q0=q0)
+        assert np.array_equal(Q1.view(np.int64), Q2.view(np.int64))     # bit for bit, signs of zero too
+        assert np.array_equal(held1, held2)
