@@ -34,7 +34,7 @@ class IKPlan:
     a2: np.ndarray
     d0: np.ndarray
     arc: np.ndarray          # (nbones, 8) what solve_bone needs of a1, a2 and d0 alone (_arcs), then 1.0
-                             # where a1 is +-e_z (the bone's own path in ik_frame, _solve_z), else 0.0
+                             # where a1 is +-e_z (solve_bone's and ik_frame's z path), else 0.0
     pelvis: np.ndarray       # (6,) root joint, then the PELVIS joints of the layout
 
 
@@ -98,13 +98,25 @@ def _nearest(t, ref):
 
 
 @njit(cache=True, **INLINED)
-def solve_bone(u0, u1, u2, a10, a11, a12, b0, b1, b2, e0, e1, e2, r, cphi, sphi, phi, t1p, t2p):
+def solve_bone(z, u0, u1, u2, a10, a11, a12, b0, b1, b2, e0, e1, e2, r, cphi, sphi, phi, t1p, t2p):
     """Angles (t1, t2) with R(a1, t1) R(a2, t2) b = u (unit, parent frame; b the bone's rest direction),
     nearest (t1p, t2p); also their cosines and sines (c1, s1, c2, s2), which the caller needs and which
     cost no more trigonometry. e, r, cphi, sphi, phi: the bone's constants (_arcs). Scalars in and out
-    (dynamics.rotations says why)."""
-    c = a10 * u0 + a11 * u1 + a12 * u2
-    dp0, dp1, dp2 = u0 - c * a10, u1 - c * a11, u2 - c * a12
+    (dynamics.rotations says why).
+
+    z: a1 is the z axis ((+-0, +-0, a12), a12 = +-1; the plan's arc[:, 7]): the same values without the
+    products by a1's zero entries, which are exact zeros (a1 . u is a12 u2, u's part across a1 is
+    (u0, u1, +0), since u2 - (a12 u2) a12 is u2 - u2 = +0, and so is w's in _arm). A sum that drops an
+    exact zero term can differ only in the sign of a zero result, which reaches atan2 (whose angle for
+    y = +-0 depends on the sign) only through y: where a y that decided the solution is zero, the cosine
+    returned is 0.0, and the caller solves again without z wherever the cosine or sine returned is zero
+    (so a zero c1 or s1 in the bone's frame too)."""
+    if z:
+        c = a12 * u2
+        dp0, dp1, dp2 = u0, u1, 0.0
+    else:
+        c = a10 * u0 + a11 * u1 + a12 * u2
+        dp0, dp1, dp2 = u0 - c * a10, u1 - c * a11, u2 - c * a12
     if np.sqrt(dp0 * dp0 + dp1 * dp1 + dp2 * dp2) < SINGULAR_SIN:
         # Near the singular direction t1 is undetermined: hold it, fit t2 to R(a1, -t1) u.
         c1, s1 = np.cos(t1p), np.sin(t1p)
@@ -125,74 +137,22 @@ def solve_bone(u0, u1, u2, a10, a11, a12, b0, b1, b2, e0, e1, e2, r, cphi, sphi,
     tp, tm = _nearest(phi + 1.0 * delta, t2p), _nearest(phi + -1.0 * delta, t2p)
     ep, em = (tp - t2p) ** 2, (tm - t2p) ** 2
     if ep <= em:
-        cp, t1, xp, yp, ctp, stp = _arm(1.0, tp, ep, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel, sdel,
-                                        dp0, dp1, dp2, t1p)
+        cp, t1, xp, yp, ctp, stp = _arm(z, 1.0, tp, ep, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel,
+                                        sdel, dp0, dp1, dp2, t1p)
         if cp < np.inf and em >= cp:
             n = np.sqrt(xp * xp + yp * yp)
             return t1, tp, xp / n, yp / n, ctp, stp
-        cm, t1m, xm, ym, ctm, stm = _arm(-1.0, tm, em, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel,
+        cm, t1m, xm, ym, ctm, stm = _arm(z, -1.0, tm, em, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel,
                                          sdel, dp0, dp1, dp2, t1p)
     else:
-        cm, t1m, xm, ym, ctm, stm = _arm(-1.0, tm, em, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel,
+        cm, t1m, xm, ym, ctm, stm = _arm(z, -1.0, tm, em, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel,
                                          sdel, dp0, dp1, dp2, t1p)
         if cm < np.inf and ep > cm:
             n = np.sqrt(xm * xm + ym * ym)
             return t1m, tm, xm / n, ym / n, ctm, stm
-        cp, t1, xp, yp, ctp, stp = _arm(1.0, tp, ep, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel, sdel,
-                                        dp0, dp1, dp2, t1p)
-    if cm < cp or (not cp < np.inf and cm < np.inf):
-        n = np.sqrt(xm * xm + ym * ym)
-        return t1m, tm, xm / n, ym / n, ctm, stm
-    if cp < np.inf:
-        n = np.sqrt(xp * xp + yp * yp)
-        return t1, tp, xp / n, yp / n, ctp, stp
-    return t1p, t2p, 1.0, 0.0, 1.0, 0.0
-
-
-@njit(cache=True, **INLINED)
-def _arm(sign, t2, err, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel, sdel, dp0, dp1, dp2, t1p):
-    """One of solve_bone's two solutions, t2 = phi + sign delta (given, with its squared distance err from
-    the previous t2): (cost, t1, x, y, cos t2, sin t2), t1 = atan2(y, x) nearest t1p."""
-    ct, st = cphi * cdel - sign * sphi * sdel, sphi * cdel + sign * cphi * sdel
-    w0, w1, w2 = ct * b0 + st * e0, ct * b1 + st * e1, ct * b2 + st * e2
-    cw = a10 * w0 + a11 * w1 + a12 * w2
-    wp0, wp1, wp2 = w0 - cw * a10, w1 - cw * a11, w2 - cw * a12
-    x0, x1, x2 = wp1 * dp2 - wp2 * dp1, wp2 * dp0 - wp0 * dp2, wp0 * dp1 - wp1 * dp0
-    y, x = a10 * x0 + a11 * x1 + a12 * x2, wp0 * dp0 + wp1 * dp1 + wp2 * dp2
-    t1 = _nearest(np.arctan2(y, x), t1p)
-    return (t1 - t1p) ** 2 + err, t1, x, y, ct, st
-
-
-@njit(cache=True, **INLINED)
-def _solve_z(u0, u1, u2, a10, a11, a12, b0, b1, b2, e0, e1, e2, r, cphi, sphi, phi, t1p, t2p):
-    """solve_bone for a bone whose first axis a1 is the z axis ((+-0, +-0, a12), a12 = +-1): the same
-    values without the products by a1's zero entries, which are exact zeros: a1 . u is a12 u2, u's part
-    across a1 is (u0, u1, +0) (u2 - (a12 u2) a12 is u2 - u2 = +0), and so is w's in _arm_z. A sum that
-    drops an exact zero term can differ only in the sign of a zero result, and those reach atan2 (whose
-    angle for y = +-0 depends on the sign) only through y: where a y that decided the solution is zero, the
-    cosine returned is 0.0, and the caller takes solve_bone's path wherever the cosine or sine returned is
-    zero (a zero c1 or s1 in the bone's frame too). The singular direction takes solve_bone's own branch."""
-    if np.sqrt(u0 * u0 + u1 * u1) < SINGULAR_SIN:
-        return solve_bone(u0, u1, u2, a10, a11, a12, b0, b1, b2, e0, e1, e2, r, cphi, sphi, phi, t1p, t2p)
-    cdel = min(1.0, max(-1.0, (a12 * u2) / r))
-    sdel = np.sqrt(1.0 - cdel * cdel)
-    delta = np.arccos(cdel)
-    tp, tm = _nearest(phi + 1.0 * delta, t2p), _nearest(phi + -1.0 * delta, t2p)
-    ep, em = (tp - t2p) ** 2, (tm - t2p) ** 2
-    # the order and the early returns of solve_bone
-    if ep <= em:
-        cp, t1, xp, yp, ctp, stp = _arm_z(1.0, ep, a12, b0, b1, e0, e1, cphi, sphi, cdel, sdel, u0, u1, t1p)
-        if cp < np.inf and em >= cp:
-            n = np.sqrt(xp * xp + yp * yp)
-            return t1, tp, xp / n, yp / n, ctp, stp
-        cm, t1m, xm, ym, ctm, stm = _arm_z(-1.0, em, a12, b0, b1, e0, e1, cphi, sphi, cdel, sdel, u0, u1, t1p)
-    else:
-        cm, t1m, xm, ym, ctm, stm = _arm_z(-1.0, em, a12, b0, b1, e0, e1, cphi, sphi, cdel, sdel, u0, u1, t1p)
-        if cm < np.inf and ep > cm:
-            n = np.sqrt(xm * xm + ym * ym)
-            return t1m, tm, xm / n, ym / n, ctm, stm
-        cp, t1, xp, yp, ctp, stp = _arm_z(1.0, ep, a12, b0, b1, e0, e1, cphi, sphi, cdel, sdel, u0, u1, t1p)
-    if yp == 0.0 or ym == 0.0:      # atan2 of a signed zero decided a cost: solve_bone's (a zero cosine)
+        cp, t1, xp, yp, ctp, stp = _arm(z, 1.0, tp, ep, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel,
+                                        sdel, dp0, dp1, dp2, t1p)
+    if z and (yp == 0.0 or ym == 0.0):      # atan2 of a signed zero decided a cost: solved again without z
         return t1p, t2p, 0.0, 0.0, 1.0, 0.0
     if cm < cp or (not cp < np.inf and cm < np.inf):
         n = np.sqrt(xm * xm + ym * ym)
@@ -204,12 +164,20 @@ def _solve_z(u0, u1, u2, a10, a11, a12, b0, b1, b2, e0, e1, e2, r, cphi, sphi, p
 
 
 @njit(cache=True, **INLINED)
-def _arm_z(sign, err, a12, b0, b1, e0, e1, cphi, sphi, cdel, sdel, u0, u1, t1p):
-    """_arm for a1 = (+-0, +-0, a12) (_solve_z): w's part across a1 is (w0, w1, +0), so the cross product
-    with u's part is along a1 and its a1 component is a12 (w0 u1 - w1 u0)."""
+def _arm(z, sign, t2, err, a10, a11, a12, b0, b1, b2, e0, e1, e2, cphi, sphi, cdel, sdel, dp0, dp1, dp2, t1p):
+    """One of solve_bone's two solutions, t2 = phi + sign delta (given, with its squared distance err from
+    the previous t2): (cost, t1, x, y, cos t2, sin t2), t1 = atan2(y, x) nearest t1p. With z (a1 the z
+    axis, solve_bone), w's part across a1 is (w0, w1, +0): the cross product with u's part (dp) is along
+    a1, its a1 component a12 (w0 dp1 - w1 dp0)."""
     ct, st = cphi * cdel - sign * sphi * sdel, sphi * cdel + sign * cphi * sdel
-    w0, w1 = ct * b0 + st * e0, ct * b1 + st * e1
-    y, x = a12 * (w0 * u1 - w1 * u0), w0 * u0 + w1 * u1
+    w0, w1, w2 = ct * b0 + st * e0, ct * b1 + st * e1, ct * b2 + st * e2
+    if z:
+        y, x = a12 * (w0 * dp1 - w1 * dp0), w0 * dp0 + w1 * dp1
+    else:
+        cw = a10 * w0 + a11 * w1 + a12 * w2
+        wp0, wp1, wp2 = w0 - cw * a10, w1 - cw * a11, w2 - cw * a12
+        x0, x1, x2 = wp1 * dp2 - wp2 * dp1, wp2 * dp0 - wp0 * dp2, wp0 * dp1 - wp1 * dp0
+        y, x = a10 * x0 + a11 * x1 + a12 * x2, wp0 * dp0 + wp1 * dp1 + wp2 * dp2
     t1 = _nearest(np.arctan2(y, x), t1p)
     return (t1 - t1p) ** 2 + err, t1, x, y, ct, st
 
@@ -298,7 +266,7 @@ def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, arc, pelvis, joi
         t1, t2 = t1p, t2p
         c1, s1, c2, s2 = np.nan, 0.0, 0.0, 0.0
         solved = False
-        z = arc[n, 7] != 0.0        # a1 is the z axis: _solve_z, and R(a1, t1) by its nonzero entries
+        z = arc[n, 7] != 0.0        # a1 is the z axis: solved, and R(a1, t1) built, from its nonzero entries
         if use_dir[k]:
             w0, w1, w2 = dirs[k, 0], dirs[k, 1], dirs[k, 2]
         else:
@@ -310,15 +278,13 @@ def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, arc, pelvis, joi
                 u0 = (Rb[f, 0, 0] * w0 + Rb[f, 1, 0] * w1 + Rb[f, 2, 0] * w2) / nw
                 u1 = (Rb[f, 0, 1] * w0 + Rb[f, 1, 1] * w1 + Rb[f, 2, 1] * w2) / nw
                 u2 = (Rb[f, 0, 2] * w0 + Rb[f, 1, 2] * w1 + Rb[f, 2, 2] * w2) / nw
-                if z:
-                    t1, t2, c1, s1, c2, s2 = _solve_z(u0, u1, u2, a1[n, 0], a1[n, 1], a1[n, 2], d0[n, 0], d0[n, 1],
-                                                      d0[n, 2], arc[n, 0], arc[n, 1], arc[n, 2], arc[n, 3],
-                                                      arc[n, 4], arc[n, 5], arc[n, 6], t1p, t2p)
-                    z = c1 != 0.0 and s1 != 0.0     # else solve_bone's signs of zero (_solve_z)
-                if not z:
-                    t1, t2, c1, s1, c2, s2 = solve_bone(u0, u1, u2, a1[n, 0], a1[n, 1], a1[n, 2], d0[n, 0],
+                for _ in range(2):      # with z, then without it where a zero could carry another sign
+                    t1, t2, c1, s1, c2, s2 = solve_bone(z, u0, u1, u2, a1[n, 0], a1[n, 1], a1[n, 2], d0[n, 0],
                                                         d0[n, 1], d0[n, 2], arc[n, 0], arc[n, 1], arc[n, 2],
                                                         arc[n, 3], arc[n, 4], arc[n, 5], arc[n, 6], t1p, t2p)
+                    if not z or (c1 != 0.0 and s1 != 0.0):
+                        break
+                    z = False
                 solved = True
         held[k] = not solved
         q[i1], q[i2] = t1, t2

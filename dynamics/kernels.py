@@ -143,18 +143,21 @@ def _I_times(I, i, m, mi, out):
 
 
 @njit(cache=True, **INLINED)
-def _I_times_y(I, i, m, mi, out):
-    """_I_times for an inertia nonzero only where that of a mass centred on the body's y axis is
-    (Model.axis_index[i, 1] == 1): each row's nonzero terms in _I_times' order, the same values (its other
-    terms are exact zeros, which can change only the sign of a zero sum). Indices known when compiled: the
-    same with the axis read at run time saved a third as much (docs/online.md)."""
-    w0, w1, w2, l0, l1, l2 = m[mi, 0], m[mi, 1], m[mi, 2], m[mi, 3], m[mi, 4], m[mi, 5]
-    out[0] = I[i, 0, 0] * w0 + I[i, 0, 5] * l2
-    out[1] = I[i, 1, 1] * w1
-    out[2] = I[i, 2, 2] * w2 + I[i, 2, 3] * l0
-    out[3] = I[i, 3, 2] * w2 + I[i, 3, 3] * l0
-    out[4] = I[i, 4, 4] * l1
-    out[5] = I[i, 5, 0] * w0 + I[i, 5, 5] * l2
+def _I_times_axes(I, i, on_y, m, mi, out):
+    """out = I[i] m[mi] (_I_times), from its 10 nonzero entries where on_y: an inertia nonzero only where
+    that of a mass centred on the body's y axis is (Model.axis_index[i, 1] == 1), each row's terms in
+    _I_times' order, the same values (its other terms are exact zeros, which can change only the sign of
+    a zero sum). Indices known when compiled: the axis read at run time saved a third as much (docs/online.md)."""
+    if on_y:
+        w0, w1, w2, l0, l1, l2 = m[mi, 0], m[mi, 1], m[mi, 2], m[mi, 3], m[mi, 4], m[mi, 5]
+        out[0] = I[i, 0, 0] * w0 + I[i, 0, 5] * l2
+        out[1] = I[i, 1, 1] * w1
+        out[2] = I[i, 2, 2] * w2 + I[i, 2, 3] * l0
+        out[3] = I[i, 3, 2] * w2 + I[i, 3, 3] * l0
+        out[4] = I[i, 4, 4] * l1
+        out[5] = I[i, 5, 0] * w0 + I[i, 5, 5] * l2
+    else:
+        _I_times(I, i, m, mi, out)
 
 
 @njit(cache=True, **INLINED)
@@ -348,7 +351,7 @@ def rnea(parent, axis, axis_index, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, 
     Bodies turning about a coordinate axis of their parent (axis_index[i, 0] >= 0, Model.axis_index) are
     placed by the nonzero entries of their rotation only (_coordinate_placement_at: the same values), and
     those whose inertia is that of a mass on their y axis (axis_index[i, 1] == 1) multiplied by its 10
-    nonzero entries (_I_times_y: the same values)."""
+    nonzero entries (_I_times_axes: the same values)."""
     nb = parent.shape[0]
     # forward pass: Xup, v, a and the body forces f = I a + v x* I v, root to leaves
     _root_motion(q, v, a, g, E[0], r[0], vb[0], ab[0])
@@ -365,16 +368,11 @@ def rnea(parent, axis, axis_index, E_tree, r_tree, I, q, v, a, g, E, r, vb, ab, 
             for k in range(6):
                 fb[i, k] = 0.0
             continue
-        if axis_index[i, 1] == 1:
-            _I_times_y(I, i, ab, i, h)
-            for k in range(6):
-                fb[i, k] = h[k]
-            _I_times_y(I, i, vb, i, h)
-        else:
-            _I_times(I, i, ab, i, h)
-            for k in range(6):
-                fb[i, k] = h[k]
-            _I_times(I, i, vb, i, h)
+        on_y = axis_index[i, 1] == 1
+        _I_times_axes(I, i, on_y, ab, i, h)
+        for k in range(6):
+            fb[i, k] = h[k]
+        _I_times_axes(I, i, on_y, vb, i, h)
         _crf_add(vb, i, h, fb)
     # backward pass: tau = S^T f, f_parent += X^T f, leaves to root
     for i in range(nb - 1, 0, -1):

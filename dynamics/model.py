@@ -233,7 +233,7 @@ def coordinate_axes(axis: np.ndarray, E_tree: np.ndarray, I: np.ndarray) -> np.n
     mass centred on the axis e_k with principal axes along the body's is (the diagonal, and the four
     entries of m c x pairing the other two axes a < b: (a, 3 + b), (b, 3 + a) and their transposes), the
     first such k; else -1 (and for massless bodies). rnea multiplies by I[i] from those 10 entries when k
-    is 1 (kernels._I_times_y: every upright segment of the template, whose centre of mass lies on the
+    is 1 (kernels._I_times_axes: every upright segment of the template, whose centre of mass lies on the
     body's y axis), the same values as the 36-entry product, whose other terms are exact zeros."""
     out = np.full((len(axis), 2), -1, dtype=np.int64)
     for i in range(1, len(axis)):

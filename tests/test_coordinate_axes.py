@@ -1,5 +1,5 @@
 """Model.axis_index and RNEA's coordinate-axis placement (kernels._coordinate_placement_at) and inertia
-product (kernels._I_times_y): the joints and inertias it marks, and the same torques and placements, bit
+product (kernels._I_times_axes): the joints and inertias it marks, and the same torques and placements, bit
 for bit, as the general placement and product of the same model."""
 import dataclasses
 

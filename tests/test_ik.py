@@ -145,8 +145,8 @@ def _both_solutions(u, a1, d0, arc, t1p, t2p):
 
 @njit
 def _solve(u, a1, d0, arc, t1p, t2p):
-    return solve_bone(u[0], u[1], u[2], a1[0], a1[1], a1[2], d0[0], d0[1], d0[2], arc[0], arc[1], arc[2], arc[3],
-                      arc[4], arc[5], arc[6], t1p, t2p)
+    return solve_bone(False, u[0], u[1], u[2], a1[0], a1[1], a1[2], d0[0], d0[1], d0[2], arc[0], arc[1], arc[2],
+                      arc[3], arc[4], arc[5], arc[6], t1p, t2p)
 
 
 def test_solve_bone_skipping_the_far_solution_chooses_as_solving_both():
