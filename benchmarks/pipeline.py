@@ -93,7 +93,7 @@ def stage_profile(frames: list[Frame]) -> None:
     call = {name: entry(getattr(K, name), stage_call.signature(name)) for name in STAGES}
     point_repair = entry(K.point_repair, stage_call.signature("point_repair"))
     empty = entry(_empty, (numba.typeof(s), stage_call._P, stage_call._TRK, numba.float64))
-    step = entry(K.step, (numba.typeof(s), stage_call._P, stage_call._TRK, numba.float64))
+    step = entry(K.step, stage_call.STEP)
     spent = {name: [] for name in STAGES}
     clock = time.perf_counter_ns     # per call: thread_time's system call would cost more than some stages
     empty_ns = []
@@ -138,7 +138,7 @@ def stage_profile(frames: list[Frame]) -> None:
         staged.append(body.out[0].copy())
     pipe, body = calibrated()
     for (P, trk, t), want in zip(inputs, staged):
-        step(body.kernel, P, trk, t)
+        step(body.kernel.address, P, trk, t)
         assert np.array_equal(body.out[0], want), "the stages run here are not the compiled step's"
     n = len(inputs)
 
@@ -160,7 +160,7 @@ def stage_profile(frames: list[Frame]) -> None:
         t0 = time.thread_time()
         if kind == "compiled step alone":
             for P, trk, t in inputs:
-                b._run(b.kernel, P, trk, t)
+                b._run(b._address, P, trk, t)
         elif kind == "BodyState.step":
             for f in frames[60:]:
                 b.step(f.t, f.bodies[0])

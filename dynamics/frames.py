@@ -85,91 +85,95 @@ class CorrectedBody:
     orient: np.ndarray | None = None
     cause: np.ndarray | None = None
     q: np.ndarray | None = None
-    # (float32 block, uint8 block, where) of a packed body (`packed`), else None
-    _packed: tuple | None = field(default=None, init=False, repr=False, compare=False)
+    # the bytes of a packed body (`packed`) and where its arrays lie in them (a PackedLayout), else None
+    _packed: bytes | None = field(default=None, init=False, repr=False, compare=False)
+    _layout: PackedLayout | None = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
-    def packed(cls, body_id: int, f32: np.ndarray, u8: np.ndarray, track: np.ndarray | None,
-               where: PackedLayout) -> CorrectedBody:
-        """A body whose arrays are parts of two blocks, f32 (float32) and u8 (uint8), laid out as `where`
-        says, each array made (a view of its block) when first read. The online pipeline publishes its
-        bodies so, with one copy per block and frame instead of one per array (a numpy array costs about
-        150 ns to make), and the protocol's encoder takes the blocks' bytes as they are (`blocks`)."""
-        b = _PackedInit(body_id, track, (f32, u8, where))
+    def packed(cls, body_id: int, data: bytes, track: np.ndarray | None, layout: PackedLayout) -> CorrectedBody:
+        """A body whose arrays are parts of one immutable block of bytes `data`, laid out as `layout` says,
+        each array made (a read-only view of the bytes) when first read. The online pipeline publishes its
+        bodies so, with one copy of its output block per frame (`ndarray.tobytes`, about 0.1 us) instead of
+        one array per field (a numpy array costs 0.15-0.25 us to make), and the protocol's encoder takes
+        the bytes as they are (`blocks`)."""
+        b = _new(_PackedInit)          # plain slot stores, then the class that unpacks on assignment
+        b.id = body_id
+        b.track = track
+        b._packed = data
+        b._layout = layout
         b.__class__ = _PackedBody
         return b
 
-    def blocks(self) -> tuple[np.ndarray, np.ndarray, PackedLayout] | None:
-        """(f32, u8, where) if every array of this body except `track` is still the part of its block
-        that `where` says (a packed body none of whose arrays was assigned), else None."""
-        return self._packed
+    def blocks(self) -> tuple[bytes, PackedLayout] | None:
+        """(data, layout) if every array of this body except `track` is still the part of its bytes that
+        `layout` says (a packed body none of whose arrays was assigned), else None."""
+        return None if self._packed is None else (self._packed, self._layout)
 
 
-_set = object.__setattr__
+_set, _new = object.__setattr__, object.__new__
 
 
 class _PackedBody(CorrectedBody):
-    """CorrectedBody.packed: a CorrectedBody whose arrays are made from its blocks on first access.
-    Assigning any attribute first makes all of them (the body then no longer depends on its blocks)."""
+    """CorrectedBody.packed: a CorrectedBody whose arrays are made from its bytes on first access (read-only:
+    the bytes are immutable; copy an array to change it). Assigning any attribute first makes all of them
+    (the body then no longer depends on its bytes)."""
 
     __slots__ = ()
 
     def __getattr__(self, name: str):
-        packed = None if name == "_packed" else self._packed
-        if packed is None or name not in packed[2].parts:
+        data = None if name in ("_packed", "_layout") else self._packed
+        if data is None or name not in self._layout.parts:
             raise AttributeError(f"{CorrectedBody.__name__!r} object has no attribute {name!r}")
-        k, start, stop, shape = packed[2].parts[name]
-        a = packed[k][start:stop].reshape(shape)
+        shape, dtype, offset = self._layout.parts[name]
+        a = np.ndarray(shape, dtype, data, offset)
         _set(self, name, a)
         return a
 
     def __setattr__(self, name: str, value) -> None:
-        packed = getattr(self, "_packed", None)
-        if packed is not None:
-            for part in packed[2].parts:
+        if getattr(self, "_packed", None) is not None:
+            for part in self._layout.parts:
                 getattr(self, part)
             _set(self, "_packed", None)
         _set(self, name, value)
 
 
 class _PackedInit(CorrectedBody):
-    """How CorrectedBody.packed builds a _PackedBody (the same slots, the class switched after): its
-    fields stored by plain attribute stores, where _PackedBody's own __setattr__ (or object.__setattr__, a
-    call each) made it about 0.9 us instead of 0.4 (loaded machine)."""
+    """How CorrectedBody.packed builds a _PackedBody (the same slots, the class switched after): its fields
+    stored by plain attribute stores, where _PackedBody's own __setattr__ (a Python call each) would
+    cost about 0.2 us each."""
 
     __slots__ = ()
 
-    def __init__(self, body_id: int, track, packed: tuple):
-        self.id = body_id
-        self.track = track
-        self._packed = packed
-
 
 class PackedLayout:
-    """Where a packed CorrectedBody's arrays lie in its two blocks, for J joints and nq coordinates: the
-    float32 block holds raw (J, 3), joints (J, 3), torque (J,), threshold (J,), orient (J, 4) and q (nq,)
-    in that order (raw first: the only one that may hold NaN, so the rest is one range to check); the
-    uint8 block state (J,), then cause (J,)."""
+    """Where a packed CorrectedBody's arrays lie in its bytes, for J joints and nq coordinates: float32
+    raw (J, 3), joints (J, 3), torque (J,), threshold (J,), orient (J, 4) and q (nq,) in that order (raw
+    first: the only one that may hold NaN, so the rest is one range to check), then uint8 state (J,) and
+    cause (J,). `parts`: name -> (shape, dtype, byte offset); `spans`: name -> (first byte, end); `floats`
+    the float32 count, `size` the bytes."""
 
     F32 = (("raw", 3), ("joints", 3), ("torque", 0), ("threshold", 0), ("orient", 4))
 
     def __init__(self, J: int, nq: int):
         self.J, self.nq = J, nq
+        f4, u1 = np.dtype(np.float32), np.dtype(np.uint8)
         parts, start = {}, 0
         for name, width in self.F32:
-            size = J * max(width, 1)
-            parts[name] = (0, start, start + size, (J, width) if width else (J,))
-            start += size
-        parts["q"] = (0, start, start + nq, (nq,))
-        self.n32 = start + nq
-        parts["state"] = (1, 0, J, (J,))
-        parts["cause"] = (1, J, 2 * J, (J,))
-        self.n8 = 2 * J
+            parts[name] = ((J, width) if width else (J,), f4, 4 * start)
+            start += J * max(width, 1)
+        parts["q"] = ((nq,), f4, 4 * start)
+        self.floats = start + nq
+        parts["state"] = ((J,), u1, 4 * self.floats)
+        parts["cause"] = ((J,), u1, 4 * self.floats + J)
+        self.size = 4 * self.floats + 2 * J
         self.parts = parts
+        self.spans = {name: (offset, offset + int(np.prod(shape)) * dtype.itemsize)
+                      for name, (shape, dtype, offset) in parts.items()}
 
-    def views(self, f32: np.ndarray, u8: np.ndarray) -> dict[str, np.ndarray]:
-        """Every array of the layout as a view of the blocks f32 and u8."""
-        return {name: (f32, u8)[k][a:b].reshape(shape) for name, (k, a, b, shape) in self.parts.items()}
+    def views(self, block: np.ndarray) -> dict[str, np.ndarray]:
+        """Every array of the layout as a (writable) view of `block`, a uint8 array of `size` bytes."""
+        return {name: block[slice(*self.spans[name])].view(dtype).reshape(shape)
+                for name, (shape, dtype, _) in self.parts.items()}
 
 
 @dataclass(slots=True)

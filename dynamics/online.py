@@ -7,7 +7,6 @@ import functools
 import logging
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from .frames import (CAUSE_ACCEL, CAUSE_MISSING, CAUSE_OFFSET, HELD, INFERRED, INFERRED_VALID, NOT_TRACKED, REPAIRED, TRACKED, VALID,
@@ -33,8 +32,9 @@ from .swaps import hip_pair, leg_pairs
 log = logging.getLogger("physkel.pipeline")
 
 WINDOW_CAPACITY = 512   # frames a rolling window can hold (2 s at 30 Hz needs 60)
-# what a frame's arrays must be to go to the kernel as they are (else they are converted first)
-_F8, _U1, _P_STRIDES, _S_STRIDES = np.dtype(np.float64), np.dtype(np.uint8), (24, 8), (1,)
+# what a frame's arrays must be to go to the kernel as they are (else they are converted first): these
+# dtypes and dimensions (checked here), of the body's joints in C order (checked by the kernel: MISFIT)
+_NDARRAY, _F8, _U1 = np.ndarray, np.dtype(np.float64), np.dtype(np.uint8)
 
 
 @dataclass(frozen=True)
@@ -89,14 +89,15 @@ class OnlineSettings:
         return v
 
 
-def _entry_point(kernel: BodyKernel):
-    """online_step.step compiled (or loaded from the cache) for a body's kernel and the frame arrays
-    BodyState.step passes, as its bare entry point: calling it skips the dispatcher's resolution of the
-    argument types (about 0.7 us of a step), which is safe because those types are fixed here."""
-    sig = (numba.typeof(kernel), stage_call._P, stage_call._TRK, numba.float64)     # the arrays borrowed
-    if sig not in K.step.overloads:
-        K.step.compile(sig)
-    return K.step.overloads[sig].entry_point
+def _entry_point():
+    """online_step.step compiled (or loaded from the cache) for a kernel's address and the frame arrays
+    BodyState passes, as its bare entry point: calling it skips the dispatcher's resolution of the
+    argument types (about 0.7 us of a step), which is safe because those types are checked here (the
+    arrays' dtypes and dimensions: their unboxing fills a struct of that many dimensions) and by the step
+    (their shapes and strides)."""
+    if stage_call.STEP not in K.step.overloads:
+        K.step.compile(stage_call.STEP)
+    return K.step.overloads[stage_call.STEP].entry_point
 
 
 @functools.cache
@@ -130,10 +131,13 @@ class BodyState:
         self.out = (np.zeros((J, 3), np.float32), np.zeros((J, 3), np.float32), np.zeros(J, np.uint8),
                     np.zeros(J, np.float32), np.zeros(J, np.float32), np.zeros(J, np.uint8),
                     np.zeros((J, 4), np.float32))
-        self.blocks: tuple[np.ndarray, np.ndarray, PackedLayout] | None = None   # once calibrated: out's blocks
+        # once calibrated: the uint8 block out's arrays are views of, and where they lie in it
+        self.block: np.ndarray | None = None
+        self.where: PackedLayout | None = None
         self.kernel: BodyKernel | None = None
         self._P_shape, self._S_shape = (J, 3), (J,)
-        self._run = None    # the compiled step's entry point, once the kernel exists
+        self._run = None    # the compiled step's entry point, once the kernel exists ...
+        self._address = 0   # ... and the kernel's address, which it takes (BodyKernel.address)
         self.model = None
         self.orientation = Orientation(layout)
 
@@ -166,12 +170,12 @@ class BodyState:
         sizes = dict(J=J, nq=model.nq, nv=model.nv, nb=model.nb, bones=len(p.bone_joint), pelvis=len(p.pelvis),
                      pairs=len(swap_pairs), ext=len(ext_joint), window=WINDOW_CAPACITY, cfg=K.N_CFG,
                      order=len(orientation.order))
-        # from here on what is published lies in two blocks (CorrectedBody.packed), written by the kernel
+        # from here on what is published lies in one block (CorrectedBody.packed), written by the kernel
         where = PackedLayout(J, model.nq)
-        f32, u8 = np.zeros(where.n32, np.float32), np.zeros(where.n8, np.uint8)
-        v = where.views(f32, u8)
+        block = np.zeros(where.size, np.uint8)
+        v = where.views(block)
         self.out = (v["joints"], v["raw"], v["state"], v["torque"], v["threshold"], v["cause"], v["orient"])
-        self.blocks = (f32, u8, where)
+        self.block, self.where = block, where
         self.kernel, self.arrays = allocate(
             sizes, parent=model.parent, axis=model.axis, axis_index=model.axis_index, E_tree=model.E_tree,
             r_tree=model.r_tree, I=model.I,
@@ -258,14 +262,15 @@ class BodyState:
         thresholds (J,) float32, causes (J,) and bone orientations (J, 4) float32 of this frame, in
         buffers the next step overwrites (copy them to keep them)."""
         P, S = body.positions, body.state
-        if not (P.__class__ is np.ndarray and P.dtype is _F8 and P.strides == _P_STRIDES and P.shape == self._P_shape):
-            P = np.ascontiguousarray(np.asarray(P, dtype=np.float64).reshape(self._P_shape))
-        if not (S.__class__ is np.ndarray and S.dtype is _U1 and S.strides == _S_STRIDES and S.shape == self._S_shape):
-            S = np.ascontiguousarray(np.asarray(S, dtype=np.uint8).reshape(self._S_shape))
         self.last_seen = t
-        if self._run is not None:
-            self._run(self.kernel, P, S, float(t))
-        elif self.kernel is None:
+        run = self._run
+        if run is not None:
+            if not (P.__class__ is _NDARRAY and P.dtype is _F8 and P.ndim == 2 and S.__class__ is _NDARRAY
+                    and S.dtype is _U1 and S.ndim == 1) or run(self._address, P, S, t) == K.MISFIT:
+                run(self._address, *self._converted(P, S), t)
+            return self.out
+        P, S = self._converted(P, S)
+        if self.kernel is None:
             good = usable(P, S)
             jumped, X = None, None
             offset = None
@@ -287,33 +292,36 @@ class BodyState:
             self.out[6][:] = self.orientation.measured(P, self._passthrough(P, S, jumped, X, offset),
                                                      self.last_good)
         else:
-            self._run = _entry_point(self.kernel)
+            self._run, self._address = _entry_point(), self.kernel.address
             self.out[2][:] = 0       # the kernel's own states and causes start at zero, not at what
             self.out[5][:] = 0       # the last calibration frame published through the same buffers
-            self._run(self.kernel, P, S, float(t))
+            self._run(self._address, P, S, t)
         return self.out
+
+    def _converted(self, P, S) -> tuple[np.ndarray, np.ndarray]:
+        """A frame's positions and tracking states as the kernel takes them: float64 (J, 3) and uint8 (J,),
+        C-contiguous (copies where they are not)."""
+        return (np.ascontiguousarray(np.asarray(P, dtype=np.float64).reshape(self._P_shape)),
+                np.ascontiguousarray(np.asarray(S, dtype=np.uint8).reshape(self._S_shape)))
 
     def corrected(self, t: float, body: Body, sensor_gravity: np.ndarray | None = None) -> CorrectedBody:
         """`step`, published: the CorrectedBody of this frame, with arrays of its own. Once the kernel runs,
         a frame whose arrays go to it as they are takes the shortest way (the kernel's call and one copy of
-        each of its two output blocks: CorrectedBody.packed)."""
+        its output block, as bytes: CorrectedBody.packed)."""
         run = self._run
         if run is not None:
             P, S = body.positions, body.state
-            if (P.__class__ is np.ndarray and P.dtype is _F8 and P.strides == _P_STRIDES and P.shape == self._P_shape
-                    and S.__class__ is np.ndarray and S.dtype is _U1 and S.strides == _S_STRIDES
-                    and S.shape == self._S_shape):
+            if (P.__class__ is _NDARRAY and P.dtype is _F8 and P.ndim == 2 and S.__class__ is _NDARRAY
+                    and S.dtype is _U1 and S.ndim == 1):
                 self.last_seen = t
-                run(self.kernel, P, S, float(t))
-                f32, u8, where = self.blocks
-                return CorrectedBody.packed(self.id, f32.copy(), u8.copy(), S, where)
+                if run(self._address, P, S, t) != K.MISFIT:
+                    return CorrectedBody.packed(self.id, self.block.tobytes(), S, self.where)
         joints, raw, st, torque, threshold, cause, orient = self.step(t, body, sensor_gravity)
         track = body.state
         if not (track.__class__ is np.ndarray and track.dtype is _U1):
             track = np.asarray(track, np.uint8)
         if self._run is not None:
-            f32, u8, where = self.blocks
-            return CorrectedBody.packed(self.id, f32.copy(), u8.copy(), track, where)
+            return CorrectedBody.packed(self.id, self.block.tobytes(), track, self.where)
         return CorrectedBody(self.id, joints.copy(), raw.copy(), st.copy(), torque.copy(), track, threshold.copy(),
                              orient.copy(), cause.copy())
 

@@ -15,7 +15,10 @@ from typing import NamedTuple
 import numba
 import numpy as np
 from numba import njit
+from llvmlite import ir
 from numba.core import types
+from numba.core.errors import TypingError
+from numba.core.imputils import impl_ret_borrowed
 from numba.experimental import structref
 from numba.extending import intrinsic
 from numba.np.arrayobj import populate_array
@@ -268,9 +271,11 @@ class BodyKernel(structref.StructRefProxy):
 
     The kernel's fields borrow the arrays (no reference counts of their own, dynamics.borrowed): this
     object holds them, and it is the only way to the kernel, so they live as long as anything can use
-    them."""
+    them. `address` is the kernel's own address (its meminfo), which the online step takes instead of
+    this object (online_step.step: an int is unboxed in a few nanoseconds, this object's meminfo in about
+    100); it is valid while this object lives."""
 
-    __slots__ = ("_arrays",)
+    __slots__ = ("_arrays", "address")
 
     def __new__(cls, *arrays):
         if len(arrays) != len(FIELDS):
@@ -284,8 +289,9 @@ class BodyKernel(structref.StructRefProxy):
                                  f"{f.dtype.__name__} array")
             shapes[k, :a.ndim] = a.shape
             addresses[k] = a.__array_interface__["data"][0]
-        kernel = _new_body_kernel(addresses, shapes)
+        kernel, address = _new_body_kernel(addresses, shapes)
         kernel._arrays = arrays
+        kernel.address = address
         return kernel
 
 
@@ -335,7 +341,34 @@ def _borrowing_kernel(typingctx, addresses, shapes):
 # one long block of stores
 @njit(cache=True, _dbg_optnone=True)
 def _new_body_kernel(addresses, shapes):
-    return _borrowing_kernel(addresses, shapes)
+    kernel = _borrowing_kernel(addresses, shapes)
+    return kernel, _address(kernel)
+
+
+@intrinsic
+def _address(typingctx, kernel):
+    """The address of a body kernel's meminfo, as an integer (what kernel_at takes)."""
+    if kernel != kernel_type():
+        raise TypingError(f"online_state._address: {kernel} is not the body kernel")
+
+    def codegen(context, builder, sig, args):
+        return builder.ptrtoint(context.make_helper(builder, kernel, args[0]).meminfo, ir.IntType(64))
+    return types.int64(kernel), codegen
+
+
+@intrinsic
+def kernel_at(typingctx, address):
+    """The body kernel at `address` (BodyKernel.address), borrowed: the step's way in from Python. The
+    caller keeps the BodyKernel, and so the kernel, alive for the call."""
+    if address != types.int64:
+        raise TypingError(f"online_state.kernel_at: the address is an int64, not {address}")
+    inst = kernel_type()
+
+    def codegen(context, builder, sig, args):
+        struct = context.make_helper(builder, inst)
+        struct.meminfo = builder.inttoptr(args[0], ir.IntType(8).as_pointer())
+        return impl_ret_borrowed(context, builder, inst, struct._getvalue())
+    return inst(address), codegen
 
 
 @functools.cache

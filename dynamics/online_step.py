@@ -27,6 +27,7 @@ from .jumps import RETURN, bone_fit, jump_step
 from .kernels import _joint_placement, _joint_positions, _root_placement, _world_placements, aba_hybrid, rnea
 from .numba_cache import CALLEE_ONLY, configure
 from .occlusion import OCCL_PUSHED, limb_step
+from .online_state import kernel_at
 from .orientation import orient_pose
 from .rotations import quat_to_rot
 from .stage_call import call
@@ -35,7 +36,7 @@ from .swaps import swap_step
 configure()
 
 FOLLOW, SIM, BLEND = 0, 1, 2                # repair mode of a joint
-STEPPED, DUPLICATE, RESTARTED = 0, 1, 2     # what `step` did with a frame
+STEPPED, DUPLICATE, RESTARTED, MISFIT = 0, 1, 2, 3     # what `step` did with a frame
 # indices into the float settings vector `cfg`
 C_ALPHA, C_WINDOW, C_MIN_WINDOW, C_DAMPING, C_TORQUE_DECAY, C_HORIZON, C_BLEND, C_ACCEPT, C_ACCEPT_RATE, \
     C_OK_FRAMES, C_V_MAX, C_MAX_GAP, C_TELEPORT, C_RANGE_MARGIN, C_STRETCH, C_YOUNG, C_JUMP_ALPHA, C_JUMP_FLOOR, \
@@ -88,13 +89,21 @@ def _threshold(sums, count, j, k, alpha):
 
 
 @njit(cache=True)
-def step(s, P_in, trk, t):
+def step(address, P_in, trk, t):
     """One frame of one body (positions P_in (J, 3), the sensor's tracking states trk (J,), time t) over
-    its state s (dynamics.online_state); the result is in s.joints32, s.raw32, s.state_out, s.torque32
-    and s.threshold32.
-    Returns DUPLICATE if the frame repeated the last one's time (outputs unchanged), RESTARTED if the
-    body's motion state was restarted, else STEPPED. Each stage is called through its pointer in
-    s.stage_addr (dynamics.stage_call): the step's compile does not compile the stages again."""
+    its state, the body kernel at `address` (online_state.BodyKernel.address: the caller holds the
+    kernel); the result is in its joints32, raw32, state_out, torque32, threshold32, cause_out, orient32
+    and q32 (one block: dynamics.frames.PackedLayout).
+    Returns MISFIT, doing nothing, if P_in or trk is not of the body's J joints in C order (the caller
+    converts them and calls again: the step's types say C-contiguous, its loops index by J); DUPLICATE if
+    the frame repeated the last one's time (outputs unchanged), RESTARTED if the body's motion state was
+    restarted, else STEPPED. Each stage is called through its pointer in the kernel's stage_addr
+    (dynamics.stage_call): the step's compile does not compile the stages again."""
+    s = kernel_at(address)
+    J = s.ok.shape[0]
+    if P_in.shape[0] != J or P_in.shape[1] != 3 or P_in.strides[0] != 24 or P_in.strides[1] != 8 or \
+            trk.shape[0] != J or trk.strides[0] != 1:
+        return MISFIT
     call(sanitise, s, (P_in, trk))
     status = call(restart, s, (t,))
     if status == DUPLICATE:

@@ -34,6 +34,9 @@ from .borrowed import borrowed
 # the frame's positions and tracking states, borrowed from BodyState.step's arrays (dynamics.borrowed)
 _P, _TRK = borrowed(numba.float64[:, ::1]), borrowed(numba.uint8[::1])
 _F8, _B1, _I8 = numba.float64, numba.boolean, numba.int64
+# online_step.step's argument types: the body kernel's address (online_state.BodyKernel.address), the
+# frame's arrays, its time
+STEP = (_I8, _P, _TRK, _F8)
 
 # the stages of online_step called through a pointer (by the step; the occlusion stage by measure):
 # name -> (argument types after the kernel, return type).

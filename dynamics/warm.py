@@ -149,7 +149,7 @@ _PARTS = (
 UNITS = (
     # the step first, here, where the check runs: it calls its stages through pointers
     # (dynamics.stage_call), so its compile needs none of them and compiles none again
-    Unit("step", "online step", (), lambda layout: K.step.compile((online_state.kernel_type(), _P, _TRK, _F8)),
+    Unit("step", "online step", (), lambda layout: K.step.compile(stage_call.STEP),
          main=True),
 ) + _PARTS + (
     # the check's person calibrated (a few hundredths of a second once every kernel is there)
@@ -201,8 +201,7 @@ def _step_cached() -> bool:
     kernel's constructor, placements, Orientation.measured) is not asked: were it alone missing, the check's
     calibration would compile it, without progress shown."""
     try:
-        kernel = online_state.kernel_type()
-        wanted = [(K.step, (kernel, _P, _TRK, _F8))] + [
+        wanted = [(K.step, stage_call.STEP)] + [
             (stage_call.dispatcher(name), stage_call.signature(name)) for name in stage_call.SLOT]
         for dispatcher, sig in wanted:
             cache = dispatcher._cache

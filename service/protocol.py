@@ -11,6 +11,7 @@ in a one-line ProtocolError. Keys not defined here are ignored, so optional keys
 from __future__ import annotations
 
 import math
+import sys
 import time
 from typing import Any, Sequence
 
@@ -23,6 +24,7 @@ from physkel.dynamics.layouts import LAYOUTS
 VERSION = 1
 RECORDING_KIND = "physkel-recording"
 UINT64_MAX = 2**64 - 1
+_BIG_ENDIAN = sys.byteorder != "little"
 
 
 class ProtocolError(ValueError):
@@ -84,28 +86,28 @@ def encode_frame(frame: CorrectedFrame, tracks: Sequence[np.ndarray | None] | No
 
 def _packed_body(b: CorrectedBody, n: int, layout: str, check: bool, tracks, i: int, where: str,
                  body_id: int) -> dict | None:
-    """encode_frame's map of a packed body (CorrectedBody.blocks: the online pipeline's), from its blocks'
-    bytes: the same bytes, checked at once (one finiteness test over every float but `raw`, one range
-    test of the states) instead of array by array. None if the body is not packed or fails a check
-    (then encode_frame's array by array path says where)."""
+    """encode_frame's map of a packed body (CorrectedBody.blocks: the online pipeline's), from its bytes as
+    they are: checked at once (one finiteness test over every float but `raw`, one range test of the
+    states) instead of array by array. None if the body is not packed or fails a check (then encode_frame's
+    array by array path says where), or on a big-endian machine (the blobs are little-endian)."""
     packed = b.blocks()
-    if packed is None:
+    if packed is None or _BIG_ENDIAN:
         return None
-    f32, u8, lay = packed
+    data, lay = packed
     if lay.J != n or lay.nq != model_nq(layout):
         return None
     parts = lay.parts
     if check:
-        if not np.isfinite(f32[parts["joints"][1]:]).all() or u8[:n].max() > HELD:
+        start = parts["joints"][2]
+        if not np.isfinite(np.ndarray(((lay.floats * 4 - start) // 4,), np.float32, data, start)).all() or \
+                max(data[slice(*lay.spans["state"])]) > HELD:
             return None
         try:
-            _check_unit(f32[slice(*parts["orient"][1:3])].reshape(n, 4), f"{where}.orient")
-            q = parts["q"][1]
-            _check_unit(f32[q + 3:q + 7].reshape(1, 4), f"{where}.q[3:7]")
+            _check_unit(np.ndarray((n, 4), np.float32, data, parts["orient"][2]), f"{where}.orient")
+            _check_unit(np.ndarray((1, 4), np.float32, data, parts["q"][2] + 12), f"{where}.q[3:7]")
         except ProtocolError:
             return None
-    data, codes = f32.astype("<f4", copy=False).tobytes(), u8.tobytes()
-    blob = {name: data[4 * a:4 * z] if k == 0 else codes[a:z] for name, (k, a, z, _) in parts.items()}
+    blob = {name: data[a:z] for name, (a, z) in lay.spans.items()}
     body = {"id": body_id, "joints": blob["joints"], "raw": blob["raw"], "state": blob["state"],
             "torque": blob["torque"]}
     track = b.track if tracks is None else tracks[i]

@@ -66,6 +66,31 @@ def test_fixture_runs_without_shared_data():
     assert len(out) == len(rec.frames) and np.isfinite(J).all() and np.isfinite(T).all()
 
 
+def test_frames_in_any_array_layout_are_corrected_as_their_c_order_copies():
+    """The kernel takes a frame's arrays as they are only if they are float64 (J, 3) and uint8 (J,) in C
+    order (the dtypes and dimensions checked in Python, the shape and strides by the kernel, which does
+    nothing else then: online_step.MISFIT); any other layout of the same values is converted first, and
+    its outputs are those of the C-order arrays, frame by frame, the body's state unharmed in between."""
+    from pathlib import Path
+    rec = read_recording(Path(__file__).resolve().parents[1] / REPO_FIXTURE)
+    J = len(rec.frames[0].bodies[0].state)
+    odd = (lambda P, S: (np.asfortranarray(P), S),                          # strides (8, 8 J)
+           lambda P, S: (np.repeat(P, 2, axis=1)[:, ::2], S),               # strides (48, 16)
+           lambda P, S: (P[::-1].copy()[::-1], S[::-1].copy()[::-1]),       # negative strides
+           lambda P, S: (P.reshape(1, J, 3), S.reshape(J, 1)),              # other dimensions
+           lambda P, S: (P.ravel(), S.astype(np.int64)),                    # other shape, other dtype
+           lambda P, S: (P.astype(">f8"), S.tolist()),                      # byte-swapped, not an array
+           lambda P, S: (P, S))
+    plain, mixed = Pipeline(OnlineSettings(), rec.layout), Pipeline(OnlineSettings(), rec.layout)
+    for i, f in enumerate(rec.frames):
+        b = f.bodies[0]
+        P, S = odd[i % len(odd)](b.positions.copy(), b.state.copy())
+        want, got = plain.step(f).bodies[0], mixed.step(Frame(f.t, (Body(b.id, P, S),))).bodies[0]
+        for name in ("joints", "raw", "state", "torque", "threshold", "orient", "cause"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=f"frame {i} {name}")
+    assert plain.bodies[b.id]._run is not None      # the kernel ran (past calibration)
+
+
 coords = st.floats(allow_nan=True, allow_infinity=True, width=32) | st.floats(-3, 3)
 
 

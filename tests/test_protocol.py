@@ -284,9 +284,9 @@ def test_round_trip_property(frame):
 
 
 def test_packed_bodies_encode_as_their_arrays_and_refuse_the_same():
-    """The online pipeline's bodies (CorrectedBody.packed: two blocks, arrays made on first read) encode
-    from their blocks' bytes: the same message as a body holding the same arrays, and the same refusal
-    naming the same field when one is bad. Assigning an array unpacks the body (its blocks no longer used)."""
+    """The online pipeline's bodies (CorrectedBody.packed: one block of bytes, read-only arrays made on first
+    read) encode from their bytes: the same message as a body holding the same arrays, and the same refusal
+    naming the same field when one is bad. Assigning an array unpacks the body (its bytes no longer used)."""
     from physkel.drivers.files import read_recording
     from physkel.dynamics.online import Pipeline
     from pathlib import Path
@@ -310,10 +310,16 @@ def test_packed_bodies_encode_as_their_arrays_and_refuse_the_same():
                                         ("state", (4,), 9, r"bodies\[0\]\.state: joint 4 has code 9")):
         f = Pipeline(layout=rec.layout).run(rec)[-1]
         b = f.bodies[0]
-        getattr(b, name)[index] = value            # in place: the body's block changes with it
-        assert b.blocks() is not None
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(b, name)[index] = value        # the bytes are immutable
+        data, lay = b.blocks()
+        bad = bytearray(data)                      # a packed body whose bytes hold the bad value
+        shape, dtype, offset = lay.parts[name]
+        np.ndarray(shape, dtype, bad, offset)[index] = value
+        b = CorrectedBody.packed(b.id, bytes(bad), b.track, lay)
+        assert b.blocks() is not None and getattr(b, name)[index] == value or np.isnan(value)
         with pytest.raises(ProtocolError, match=message):
-            encode_frame(f)
+            encode_frame(dataclasses.replace(f, bodies=(b,)))
     b = Pipeline(layout=rec.layout).run(rec)[-1].bodies[0]
     joints = b.joints.copy()
     joints[0] = 1.0

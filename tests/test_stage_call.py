@@ -10,7 +10,8 @@ from numba.core.errors import TypingError
 from physkel.dynamics import online_step as K
 from physkel.dynamics import stage_call
 from physkel.dynamics.online_state import kernel_type
-from physkel.dynamics.warm import _F8, _P, _TRK, _calibrated
+from physkel.dynamics.stage_call import STEP
+from physkel.dynamics.warm import _calibrated
 
 
 def _defined(dispatcher, sig):
@@ -25,8 +26,7 @@ def test_the_step_holds_no_code_of_its_stages_nor_they_of_their_kernels_and_all_
     published = [pipe.step(f).bodies[0].joints for f in frames]
     assert np.isfinite(published).all() and np.abs(np.diff(published, axis=0)).sum() > 0
     state = next(iter(pipe.bodies.values()))
-    sig = (kernel_type(), _P, _TRK, _F8)
-    in_step = _defined(K.step, sig)
+    in_step = _defined(K.step, STEP)
     addresses = stage_call.addresses()
     assert np.array_equal(state.arrays["stage_addr"], addresses)
     assert len(set(addresses)) == len(stage_call.SLOT) == len(stage_call.STAGES) + len(stage_call.KERNELS)
