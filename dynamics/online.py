@@ -35,6 +35,7 @@ WINDOW_CAPACITY = 512   # frames a rolling window can hold (2 s at 30 Hz needs 6
 # what a frame's arrays must be to go to the kernel as they are (else they are converted first): these
 # dtypes and dimensions (checked here), of the body's joints in C order (checked by the kernel: MISFIT)
 _NDARRAY, _F8, _U1 = np.ndarray, np.dtype(np.float64), np.dtype(np.uint8)
+_MISFIT, _packed, _new = K.MISFIT, CorrectedBody.packed, object.__new__
 
 
 @dataclass(frozen=True)
@@ -314,8 +315,8 @@ class BodyState:
             if (P.__class__ is _NDARRAY and P.dtype is _F8 and P.ndim == 2 and S.__class__ is _NDARRAY
                     and S.dtype is _U1 and S.ndim == 1):
                 self.last_seen = t
-                if run(self._address, P, S, t) != K.MISFIT:
-                    return CorrectedBody.packed(self.id, self.block.tobytes(), S, self.where)
+                if run(self._address, P, S, t) != _MISFIT:
+                    return _packed(self.id, self.block.tobytes(), S, self.where)
         joints, raw, st, torque, threshold, cause, orient = self.step(t, body, sensor_gravity)
         track = body.state
         if not (track.__class__ is np.ndarray and track.dtype is _U1):
@@ -340,24 +341,28 @@ class Pipeline:
 
     def step(self, frame: Frame) -> CorrectedFrame:
         """The corrected frame; never raises on bad data (a body whose step fails is restarted)."""
-        t, bodies, gravity = frame.t, self.bodies, self.sensor_gravity
+        t, bodies = frame.t, self.bodies
         out = []
         for body in frame.bodies:
             state = bodies.get(body.id)
             if state is None:
                 state = bodies[body.id] = BodyState(self.layout, body.id, self.settings)
             try:
-                out.append(state.corrected(t, body, gravity))
+                out.append(state.corrected(t, body, self.sensor_gravity))
             except Exception:     # noqa: BLE001 - the sensor loop must go on; the body starts over
                 log.exception("body %s: step failed at t=%.3f; restarting its state", body.id, t)
                 state = bodies[body.id] = BodyState(self.layout, body.id, self.settings)
-                out.append(state.corrected(t, body, gravity))
+                out.append(state.corrected(t, body, self.sensor_gravity))
         # bodies unseen for `forget` s are dropped (none can be when the one known body was seen just now)
-        forget = self.settings.forget
-        if not (len(out) == len(bodies) <= 1 and forget >= 0):
-            for bid in [b for b, s in bodies.items() if t - s.last_seen > forget]:
+        if not (len(out) == len(bodies) <= 1 and self.settings.forget >= 0):
+            for bid in [b for b, s in bodies.items() if t - s.last_seen > self.settings.forget]:
                 del bodies[bid]
-        result = CorrectedFrame(self.seq, t, self.layout.name, self.sensor, tuple(out))
+        result = _new(CorrectedFrame)     # its fields stored one by one: the dataclass's __init__ is a call more
+        result.seq = self.seq
+        result.t = t
+        result.layout = self.layout.name
+        result.sensor = self.sensor
+        result.bodies = tuple(out)
         self.seq += 1
         return result
 

@@ -125,18 +125,16 @@ def step(address, P_in, trk, t):
 @njit(cache=True)
 def sanitise(s, P_in, trk):
     """Unusable joints (not tracked, not finite, or beyond SANE_RANGE) are simply missing: s.ok False and
-    s.P zero there, s.P the input elsewhere. s.raw32 is the input as published."""
+    s.P zero there, s.P the input elsewhere. s.raw32 is the input as published. Branch-free: |x| <
+    SANE_RANGE is false for NaN and inf too."""
     ok, P, raw32, inferred = s.ok, s.P, s.raw32, s.inferred
     for k in range(P_in.shape[0]):
+        x0, x1, x2 = P_in[k, 0], P_in[k, 1], P_in[k, 2]
+        raw32[k, 0], raw32[k, 1], raw32[k, 2] = x0, x1, x2
         inferred[k] = trk[k] == INFERRED
-        good = trk[k] != 0
-        for j in range(3):
-            x = P_in[k, j]
-            raw32[k, j] = x
-            good = good and np.isfinite(x) and abs(x) < SANE_RANGE
+        good = (trk[k] != 0) & (abs(x0) < SANE_RANGE) & (abs(x1) < SANE_RANGE) & (abs(x2) < SANE_RANGE)
         ok[k] = good
-        for j in range(3):
-            P[k, j] = P_in[k, j] if good else 0.0
+        P[k, 0], P[k, 1], P[k, 2] = (x0, x1, x2) if good else (0.0, 0.0, 0.0)
 
 
 @njit(cache=True)
