@@ -74,7 +74,8 @@ class CorrectedBody:
     model's configuration the online pipeline published (root position and quaternion, then one angle per
     revolute joint in the URDF's order; None while calibrating and offline). For joints outside the dynamic
     model (hand tips, thumbs) `torque` is the constraint residual instead: metres between the measured
-    offset from the hand and the expected one."""
+    offset from the hand and the expected one. The online pipeline's bodies (`packed`) hold read-only
+    arrays (views of one immutable block of bytes): copy one to change it, or assign another."""
     id: int
     joints: np.ndarray
     raw: np.ndarray

@@ -39,3 +39,22 @@ def test_a_field_of_the_wrong_kind_is_refused_by_name():
             BodyKernel(*good[:k], bad, *good[k + 1:])
     with pytest.raises(ValueError, match=f"{len(FIELDS)} arrays"):
         BodyKernel(*good[:-1])
+
+
+def test_the_step_takes_the_kernel_by_its_address_and_borrows_it():
+    """online_step.step takes a body kernel by its address (BodyKernel.address, its meminfo's, an int the
+    step's entry unboxes in nanoseconds): it finds that kernel's state there (the outputs of the step the
+    Pipeline runs), and it borrows it: the kernel's reference count is the same after every frame."""
+    pipe, frames = _calibrated("kinect_v2")
+    twin, _ = _calibrated("kinect_v2")
+    state, other = next(iter(pipe.bodies.values())), next(iter(twin.bodies.values()))
+    pipe.step(frames[0])
+    twin.step(frames[0])
+    assert state._address == state.kernel.address != other.kernel.address
+    count = state.kernel._meminfo.refcount
+    for f in frames[1:]:
+        b = f.bodies[0]
+        state._run(state.kernel.address, b.positions, b.state, f.t)        # the step alone, by address
+        want = twin.step(f).bodies[0]
+        assert np.array_equal(state.out[0], want.joints) and np.array_equal(state.out[2], want.state)
+        assert state.kernel._meminfo.refcount == count
