@@ -267,7 +267,7 @@ class BodyState:
         run = self._run
         if run is not None:
             if not (P.__class__ is _NDARRAY and P.dtype is _F8 and P.ndim == 2 and S.__class__ is _NDARRAY
-                    and S.dtype is _U1 and S.ndim == 1) or run(self._address, P, S, t) == K.MISFIT:
+                    and S.dtype is _U1 and S.ndim == 1) or run(self._address, P, S, t) == _MISFIT:
                 run(self._address, *self._converted(P, S), t)
             return self.out
         P, S = self._converted(P, S)
