@@ -74,8 +74,10 @@ class CorrectedBody:
     model's configuration the online pipeline published (root position and quaternion, then one angle per
     revolute joint in the URDF's order; None while calibrating and offline). For joints outside the dynamic
     model (hand tips, thumbs) `torque` is the constraint residual instead: metres between the measured
-    offset from the hand and the expected one. The online pipeline's bodies (`packed`) hold read-only
-    arrays (views of one immutable block of bytes): copy one to change it, or assign another."""
+    offset from the hand and the expected one. Once a body is calibrated the online pipeline publishes
+    it `packed`: read-only arrays (views of one immutable block of bytes), copy one to change it; its
+    `track` is the input frame's own state array, and the bodies published while it calibrates hold
+    writable copies. Treat every published array as read-only."""
     id: int
     joints: np.ndarray
     raw: np.ndarray

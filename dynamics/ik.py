@@ -109,8 +109,9 @@ def solve_bone(z, u0, u1, u2, a10, a11, a12, b0, b1, b2, e0, e1, e2, r, cphi, sp
     (u0, u1, +0), since u2 - (a12 u2) a12 is u2 - u2 = +0, and so is w's in _arm). A sum that drops an
     exact zero term can differ only in the sign of a zero result, which reaches atan2 (whose angle for
     y = +-0 depends on the sign) only through y: where a y that decided the solution is zero, the cosine
-    returned is 0.0, and the caller solves again without z wherever the cosine or sine returned is zero
-    (so a zero c1 or s1 in the bone's frame too)."""
+    returned is 0.0; a zero c can also carry its sign into delta and so into c2 or s2. The caller solves
+    again without z wherever any cosine or sine returned is zero, so the bone's frame, which its children
+    read, has the general path's bits too."""
     if z:
         c = a12 * u2
         dp0, dp1, dp2 = u0, u1, 0.0
@@ -282,7 +283,7 @@ def ik_frame(bone_joint, bone_parent, parent_frame, a1, a2, d0, arc, pelvis, joi
                     t1, t2, c1, s1, c2, s2 = solve_bone(z, u0, u1, u2, a1[n, 0], a1[n, 1], a1[n, 2], d0[n, 0],
                                                         d0[n, 1], d0[n, 2], arc[n, 0], arc[n, 1], arc[n, 2],
                                                         arc[n, 3], arc[n, 4], arc[n, 5], arc[n, 6], t1p, t2p)
-                    if not z or (c1 != 0.0 and s1 != 0.0):
+                    if not z or (c1 != 0.0 and s1 != 0.0 and c2 != 0.0 and s2 != 0.0):
                         break
                     z = False
                 solved = True

@@ -41,6 +41,14 @@ class Model:
     joint_body: np.ndarray    # (J,) body carrying layout joint k's position, -1 if not modelled
     joint_offset: np.ndarray  # (J, 3) position of joint k in that body's frame
 
+    def __post_init__(self):
+        # rnea trusts axis_index to skip exact zeros: a model made with dataclasses.replace from another
+        # (new inertias, axes or joint frames) must not keep a table that no longer holds (-1 always holds)
+        sound = coordinate_axes(self.axis, self.E_tree, self.I)
+        if not np.all((self.axis_index == -1) | (self.axis_index == sound)):
+            raise ValueError("Model.axis_index does not hold for its axis, E_tree and I: "
+                             "rebuild it with model.coordinate_axes(axis, E_tree, I)")
+
     @property
     def nb(self) -> int:
         return len(self.parent)

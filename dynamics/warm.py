@@ -119,9 +119,10 @@ def _ik_parts(layout):
 # that both end together): the stages and the kernels they call through pointers (dynamics.stage_call)
 # wait for nothing; what one links (the IK's root frame, the orientations' frame) comes before it. numba
 # saves a function's cache index without a lock: two processes saving two overloads of one function at
-# once could lose one. kernels._I_times has two, both compiled by the aba_hybrid unit; kernels.rnea's
-# second (plain arrays, for rnea_checked) comes from dynamics.api's warm-up, in this process once the
-# other is gone, so no two saves of one function overlap: keep it so
+# once could lose one. kernels._I_times has two, both compiled by the aba_hybrid unit, and the rnea unit
+# needs the first of them (through _I_times_axes' general branch), so it comes after aba_hybrid and loads
+# it; kernels.rnea's second (plain arrays, for rnea_checked) comes from dynamics.api's warm-up, in this
+# process once the other is gone, so no two saves of one function overlap: keep it so
 _PARTS = (
     Unit("aba_hybrid", "forward dynamics", (), _callee("aba_hybrid")),
     Unit("jumps", "inverse kinematics", (), _callee("jump_step")),
@@ -140,7 +141,7 @@ _PARTS = (
     Unit("learn", "detector", (), _stages(("learn", (_F8, _B1)), ("advance_modes", (_F8,)))),
     Unit("simulate", "forward dynamics", (), _stages(("simulate", (_F8, _B1)))),
     Unit("point_repair", "detector", (), _stages(("point_repair", ()))),
-    Unit("rnea", "inverse dynamics", (), _callee("rnea")),
+    Unit("rnea", "inverse dynamics", ("aba_hybrid",), _callee("rnea")),
     Unit("body kernel", "body model", (), _body_kernel),
     Unit("blend", "publishing", (), _stages(("blend", (_F8,)))),
     Unit("placements", "body model", (), _placements),

@@ -4,6 +4,7 @@ for bit, as the general placement and product of the same model."""
 import dataclasses
 
 import numpy as np
+import pytest
 
 from physkel import dynamics
 from physkel.dynamics.model import coordinate_axes
@@ -56,6 +57,10 @@ def test_the_inertias_of_a_mass_on_a_coordinate_axis_are_marked_and_no_other():
     I = model.I.copy()
     I[2, 0, 1] = I[2, 1, 0] = 1e-3
     assert coordinate_axes(model.axis, model.E_tree, I)[2, 1] == -1
+    # a model made from another with those inertias cannot keep a table that skips their new entries
+    with pytest.raises(ValueError, match="axis_index does not hold"):
+        dataclasses.replace(model, I=I)
+    assert dataclasses.replace(model, I=I, axis_index=coordinate_axes(model.axis, model.E_tree, I)).I is I
 
 
 def test_rnea_on_coordinate_axes_gives_the_general_placement_bits():

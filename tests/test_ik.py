@@ -207,3 +207,19 @@ def test_the_z_axis_bones_get_the_general_path_bits(layout):
         Q2, held2 = _general(model).solve(P, q0=q0)
         assert np.array_equal(Q1.view(np.int64), Q2.view(np.int64))     # bit for bit, signs of zero too
         assert np.array_equal(held1, held2)
+    # the bones' frames (which the children read) and the joints too, frame by frame, on poses made of whole
+    # angles, rounded and with signed zeros in the positions: where a zero's sign differs, if anywhere
+    a, b, rng = IK(model), _general(model), np.random.default_rng(7)
+    for _ in range(400):
+        q = model.neutral()
+        q[7:] = rng.choice([0.0, -0.0, np.pi, -np.pi, np.pi / 2, -np.pi / 2], model.nq - 7) * (
+            rng.random(model.nq - 7) < 0.5)
+        q[:3] = rng.choice([0.0, -0.0, 1.0], 3)
+        p = np.round(dynamics.forward_kinematics_batch(model, data, q[None]), rng.integers(0, 4))
+        p[(p == 0.0) & (rng.random(p.shape) < 0.5)] = -0.0
+        q0 = model.neutral()
+        q0[7:] = rng.choice([0.0, -0.0, 1.0, -1.0, 3.0], model.nq - 7)
+        Qa, _ = a.solve(p, q0=q0)
+        Qb, _ = b.solve(p, q0=q0)
+        for x, y in ((Qa, Qb), (a.Rb, b.Rb), (a.jp, b.jp)):
+            assert np.array_equal(x.view(np.int64), y.view(np.int64))

@@ -317,7 +317,8 @@ def test_packed_bodies_encode_as_their_arrays_and_refuse_the_same():
         shape, dtype, offset = lay.parts[name]
         np.ndarray(shape, dtype, bad, offset)[index] = value
         b = CorrectedBody.packed(b.id, bytes(bad), b.track, lay)
-        assert b.blocks() is not None and getattr(b, name)[index] == value or np.isnan(value)
+        v = getattr(b, name)[index]
+        assert b.blocks() is not None and (v == value or (np.isnan(value) and np.isnan(v)))
         with pytest.raises(ProtocolError, match=message):
             encode_frame(dataclasses.replace(f, bodies=(b,)))
     b = Pipeline(layout=rec.layout).run(rec)[-1].bodies[0]
