@@ -352,7 +352,11 @@ class Pipeline:
             except Exception:     # noqa: BLE001 - the sensor loop must go on; the body starts over
                 log.exception("body %s: step failed at t=%.3f; restarting its state", body.id, t)
                 state = bodies[body.id] = BodyState(self.layout, body.id, self.settings)
-                out.append(state.corrected(t, body, self.sensor_gravity))
+                try:
+                    out.append(state.corrected(t, body, self.sensor_gravity))
+                except Exception as e:  # noqa: BLE001 - not a body of this layout (e.g. the wrong joint count)
+                    log.error("body %s at t=%.3f not published: %s", body.id, t, e)
+                    del bodies[body.id]
         # bodies unseen for `forget` s are dropped (none can be when the one known body was seen just now)
         if not (len(out) == len(bodies) <= 1 and self.settings.forget >= 0):
             for bid in [b for b, s in bodies.items() if t - s.last_seen > self.settings.forget]:

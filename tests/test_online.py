@@ -137,6 +137,22 @@ def test_fuzz_never_nan_never_raises_bounded(rec):
             assert set(np.unique(b.state)) <= {0, 1, 2, 3}
 
 
+def test_a_body_that_is_not_of_the_layout_is_left_out_and_the_others_go_on(caplog):
+    """A body with the wrong number of joints (a library caller's mistake) is not published, with one error
+    line naming it, every frame it comes in; the body beside it is corrected as if it were alone."""
+    rec = read_recording(REPO_FIXTURE)
+    alone, both = Pipeline(layout=rec.layout), Pipeline(layout=rec.layout)
+    for n, f in enumerate(rec.frames):
+        b = f.bodies[0]
+        wrong = Body(7, np.zeros((20, 3)) if n % 2 else np.zeros((25, 2)), np.full(20, 2, np.uint8))
+        out, ref = both.step(Frame(f.t, (wrong, b))), alone.step(Frame(f.t, (b,)))
+        assert [x.id for x in out.bodies] == [b.id]
+        assert np.array_equal(out.bodies[0].joints, ref.bodies[0].joints)
+        assert np.array_equal(out.bodies[0].state, ref.bodies[0].state)
+    errors = [r.getMessage() for r in caplog.records if "not published" in r.getMessage()]
+    assert len(errors) == len(rec.frames) and all(e.startswith("body 7 at t=") for e in errors), errors
+
+
 def test_valid_joints_are_the_measurement_and_repairs_carry_its_offset(shared_data):
     """The model's bone lengths are fixed at calibration, the sensor's are not: a joint published VALID is
     the measurement itself (float32), not forward kinematics at the calibrated lengths; a repaired one keeps
