@@ -84,6 +84,9 @@ def stage_profile(frames: list[Frame]) -> None:
             pipe.step(f)
         return pipe, pipe.bodies[0]
     inputs = [(f.bodies[0].positions, f.bodies[0].state, f.t) for f in frames[60:]]
+    # the stages one by one as the step calls them on a frame later than the last (the step returns a
+    # repeated time's frame before its first stage)
+    assert all(b[2] - a[2] >= K.MIN_STEP for a, b in zip(inputs, inputs[1:])), "a frame repeats a time"
     pipe, body = calibrated()
     s = body.kernel
 
@@ -105,36 +108,35 @@ def stage_profile(frames: list[Frame]) -> None:
         c0 = clock()
         call["sanitise"](s, P, trk)
         c1 = clock()
-        status = call["restart"](s, t)
+        call["restart"](s, t)
         c2 = clock()
         spent["sanitise"].append(c1 - c0)
         spent["restart"].append(c2 - c1)
-        if status != K.DUPLICATE:
-            c0 = clock()
-            judged = call["measure"](s, t)
-            c1 = clock()
-            call["measured_torques"](s, judged)
-            c2 = clock()
-            flagged = call["detect"](s, judged)
-            c3 = clock()
-            if flagged:
-                call["attribute"](s, t)
-                if point_repair(s):                # counted with attribute
-                    call["measured_torques"](s, judged)
-            c4 = clock()
-            call["learn"](s, t, judged)
-            c5 = clock()
-            call["advance_modes"](s, t)
-            c6 = clock()
-            call["simulate"](s, t, judged)
-            c7 = clock()
-            call["blend"](s, t)
-            c8 = clock()
-            call["publish"](s, trk)
-            c9 = clock()
-            marks = (c0, c1, c2, c3, c4, c5, c6, c7, c8, c9)
-            for name, a, b in zip(STAGES[2:], marks[:-1], marks[1:]):
-                spent[name].append(b - a)
+        c0 = clock()
+        judged = call["measure"](s, t)
+        c1 = clock()
+        call["measured_torques"](s, judged)
+        c2 = clock()
+        flagged = call["detect"](s, judged)
+        c3 = clock()
+        if flagged:
+            call["attribute"](s, t)
+            if point_repair(s):                # counted with attribute
+                call["measured_torques"](s, judged)
+        c4 = clock()
+        call["learn"](s, t, judged)
+        c5 = clock()
+        call["advance_modes"](s, t)
+        c6 = clock()
+        call["simulate"](s, t, judged)
+        c7 = clock()
+        call["blend"](s, t)
+        c8 = clock()
+        call["publish"](s, trk)
+        c9 = clock()
+        marks = (c0, c1, c2, c3, c4, c5, c6, c7, c8, c9)
+        for name, a, b in zip(STAGES[2:], marks[:-1], marks[1:]):
+            spent[name].append(b - a)
         staged.append(body.out[0].copy())
     pipe, body = calibrated()
     for (P, trk, t), want in zip(inputs, staged):

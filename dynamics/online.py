@@ -16,6 +16,7 @@ from . import gravity as grav
 from . import kernels
 from . import online_step as K
 from . import stage_call
+from .derivatives import MIN_STEP
 from .detector import depth, subtree_mask
 from .extremities import calibration_rejects, extremity_plan, initial_offsets, initial_spread
 from .occlusion import limb_plan
@@ -271,6 +272,9 @@ class BodyState:
                 run(self._address, *self._converted(P, S), t)
             return self.out
         P, S = self._converted(P, S)
+        # a frame no later than the last calibration frame: that frame's output again, as the kernel does
+        if self.calib_t and t - self.calib_t[-1] < MIN_STEP:
+            return self.out
         if self.kernel is None:
             good = usable(P, S)
             jumped, X = None, None

@@ -104,10 +104,11 @@ def step(address, P_in, trk, t):
     if P_in.shape[0] != J or P_in.shape[1] != 3 or P_in.strides[0] != 24 or P_in.strides[1] != 8 or \
             trk.shape[0] != J or trk.strides[0] != 1:
         return MISFIT
+    n_hist = s.counters[0]
+    if n_hist > 0 and t - s.hist_t[n_hist - 1] < MIN_STEP:
+        return DUPLICATE        # before sanitise: the published raw stays the last frame's, like the rest
     call(sanitise, s, (P_in, trk))
     status = call(restart, s, (t,))
-    if status == DUPLICATE:
-        return status
     judged = call(measure, s, (t,))
     call(measured_torques, s, (judged,))
     if call(detect, s, (judged,)):
@@ -139,16 +140,14 @@ def sanitise(s, P_in, trk):
 
 @njit(cache=True)
 def restart(s, t):
-    """DUPLICATE if t is no later than the last frame; RESTARTED (history emptied, every joint following
-    the measurement) after a gap longer than max_gap or a root jump beyond teleport or MAX_ROOT_SPEED;
-    else STEPPED."""
+    """RESTARTED (history emptied, every joint following the measurement) after a gap longer than max_gap
+    or a root jump beyond teleport or MAX_ROOT_SPEED; else STEPPED (the step has already returned
+    DUPLICATE for a frame no later than the last one)."""
     hist_t, counters, cfg = s.hist_t, s.counters, s.cfg
     n_hist = counters[0]
     if n_hist == 0:
         return STEPPED
     dt = t - hist_t[n_hist - 1]
-    if dt < MIN_STEP:
-        return DUPLICATE
     # how far the body moved: the least displacement of the pelvis joints (root and hips) since the last
     # frame (a different body moves all of them; a spike moves one, and is dynamics.jumps' to repair)
     P, ok, pelvis, last, have = s.P, s.ok, s.pelvis, s.jump_hist, s.jump_have

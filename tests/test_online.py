@@ -137,6 +137,21 @@ def test_fuzz_never_nan_never_raises_bounded(rec):
             assert set(np.unique(b.state)) <= {0, 1, 2, 3}
 
 
+def test_a_frame_that_repeats_the_last_time_publishes_the_last_output_whole():
+    """A frame no later than the last one (a driver's repeat, a replay's duplicate) changes nothing: the
+    body published is the last one, raw positions included, and the next frame steps as if it never came."""
+    rec = read_recording(REPO_FIXTURE)
+    pipe, ref = Pipeline(layout=rec.layout), Pipeline(layout=rec.layout)
+    for f in rec.frames:
+        b = f.bodies[0]
+        last, want = pipe.step(f).bodies[0], ref.step(f).bodies[0]
+        late = Body(b.id, b.positions + 0.05, b.state)
+        again = pipe.step(Frame(f.t, (late,))).bodies[0]
+        for name in ("joints", "raw", "state", "torque", "threshold", "cause", "orient"):
+            assert np.array_equal(getattr(again, name), getattr(last, name), equal_nan=True), name
+            assert np.array_equal(getattr(last, name), getattr(want, name), equal_nan=True), name
+
+
 def test_a_body_that_is_not_of_the_layout_is_left_out_and_the_others_go_on(caplog):
     """A body with the wrong number of joints (a library caller's mistake) is not published, with one error
     line naming it, every frame it comes in; the body beside it is corrected as if it were alone."""
