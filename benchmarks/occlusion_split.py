@@ -175,11 +175,28 @@ def study(job):
         else:
             cls[:] = "never"
         po = pred.get(e)
-        rows.append(dict(case=index, mode=ev.mode, limb=ev.limbs[0], length=len(span), flag=flag,
+        rows.append(dict(case=index, start=ev.start, mode=ev.mode, limb=ev.limbs[0], length=len(span), flag=flag,
                          cls=cls, keep=keep, on=np.where(valid, err_on, 0.0), raw=np.where(valid, err_raw, 0.0),
                          oracle=np.where(valid, err_or, 0.0),
                          lag=int(np.argmax(flag)) if flag.any() else -1, pred=po))
     return fname, index, rows
+
+
+def _events(rows):
+    """One line per event: where, what, how long, the frame it was first flagged on, and its online,
+    raw and oracle error (mm summed over its frame-joints) per class."""
+    for r in rows:
+        keep = r["keep"]
+        line = (f"  #{r['case']} @{r['start']:4d} {r['mode']:12s} {r['limb']:9s} {r['length']:3d} fr, flagged from "
+                f"{r['lag']:3d}: online {r['on'][keep].sum():8.0f} raw {r['raw'][keep].sum():8.0f} "
+                f"oracle {r['oracle'][keep].sum():8.0f} mm")
+        for k in CLASSES:
+            sel = keep & (r["cls"] == k)
+            if sel.any():
+                line += f" | {k} {r['on'][sel].sum():.0f}/{r['raw'][sel].sum():.0f}"
+        if r["pred"] is not None:
+            line += f" | predict-only {r['pred'][1].sum():.0f}/{r['pred'][2].sum():.0f}"
+        print(line)
 
 
 def _init():
@@ -194,11 +211,15 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cases", type=int, default=48)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--case", action="append", default=[],
+                    help="FAMILY#INDEX: only this case, every event of it printed (repeatable)")
     a = ap.parse_args()
     fams = [f for f in FAMILIES if (a.family and f.name in a.family) or
             (not a.family and half_of(f) == a.split and
              any(m in f.name for m in ("freeze", "collapse", "drift", "mixed")))]
     jobs = [(f.name, k, a.seed) for f in fams for k in range(a.cases)]
+    if a.case:
+        jobs = [(c.split("#")[0], int(c.split("#")[1]), a.seed) for c in a.case]
     with ProcessPoolExecutor(a.jobs, initializer=_init) as pool:
         results = list(pool.map(study, jobs, chunksize=2))
     by_family: dict = {}
@@ -206,6 +227,8 @@ def main():
         by_family.setdefault(fname, []).extend(rows)
     for fname, rows in by_family.items():
         print(f"== {fname}: {len(rows)} occlusion events")
+        if a.case:
+            _events(rows)
         for mode in sorted({r["mode"] for r in rows}) + ["all"]:
             rs = [r for r in rows if mode == "all" or r["mode"] == mode]
             raw_tot = sum(r["raw"][r["keep"]].sum() for r in rs)

@@ -213,6 +213,19 @@ def _push_out(i, carrier, limb_joint, lparent, bone_length, P, ok, scale, sigma,
         occl[k] = OCCL_PUSHED if scale >= 1.0 - SHRINK_FULL else OCCL_PREDICTED
         for j in range(3):
             P[k, j] = P[mc, j] + (P[k, j] - P[mc, j]) / scale
+    # the joints the dynamic model leaves out that hang from the limb (a hand tip, a thumb) were pulled
+    # by the same share: pushed back with it (else their constraint on the hand, dynamics.extremities,
+    # would take the pushed hand plus their pulled offset for a measurement)
+    for k in range(P.shape[0]):
+        p = lparent[k]
+        below = False
+        for m in range(n):
+            below = below or p == limb_joint[i, m]
+        for m in range(n):
+            below = below and k != limb_joint[i, m]
+        if below and ok[k]:
+            for j in range(3):
+                P[k, j] = P[mc, j] + (P[k, j] - P[mc, j]) / scale
     return True
 
 
@@ -699,9 +712,10 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
         dev = ((share[:, distal_m] - mu[distal_m]) * weight).sum(axis=1) / weight.sum()
         sigma = 1.0 / np.sqrt(weight.sum())
         first = np.linalg.norm(joint_offset[chain[0]]) * (1.0 - mu[0])
+        pushed = js.tolist() + [k for k in range(J) if parents[k] in js and k not in js]   # and a tip, a thumb
         for n in np.flatnonzero(hidden[:, i] == 2):
             frame = Pn[n].copy()
             if _push_out(i, carrier, limb_joint, parents, lengths, frame, ok[n], 1.0 - dev[n], sigma, first,
                          len(js), occl, True):
-                P[n, js] = frame[js]
+                P[n, pushed] = np.where(ok[n, pushed, None], frame[pushed], P[n, pushed])
     return filled
