@@ -185,6 +185,7 @@ def restart(s, t):
             s.occ_on[i] = False
             s.occ_latched[i] = False
             s.occ_seen[i] = False
+            s.occ_was[i] = False        # an onset right after the restart fits its twin afresh
         s.occ_ring_n[1] = 0             # and so does the ring of the limbs' past offsets
         return RESTARTED
     return STEPPED
