@@ -20,6 +20,10 @@ ratio to raw on the same frame-joints; with the other limb's term (`partner`) an
 oracle's linear interpolation on the same frame-joints.
 
     .venv/bin/python benchmarks/occlusion_split.py --split tune [--family freeze] [--seed 0] [--cases 48]
+    .venv/bin/python benchmarks/occlusion_split.py --case mixed-long#17 [--case F#N ...]   # every event of a case
+
+With `--case`, one line per event as well: its first frame, mode, limb, length, the frame of the event it
+was first flagged on, and its online, raw and oracle error (mm summed over its frame-joints) per class.
 """
 from __future__ import annotations
 

@@ -67,7 +67,9 @@ within RADIAL_FIT plus RADIAL_SIGMAS times the error the push amplifies: an inde
 model, which a shrink of another kind fails. Where it fails, the limb's bones below its first joint keep
 their measured directions and only its first bone is predicted, blended with its measured direction
 while the shrink is small (SHRINK_SOME .. SHRINK_FULL). The predicted positions replace the limb's input;
-inverse kinematics then puts them on the body's fixed bone lengths.
+inverse kinematics then puts them on the body's fixed bone lengths. A pushed limb's joints that the
+dynamic model leaves out (a hand tip, a thumb: pulled by the same share) are pushed back with it, so that
+their constraint on the hand (dynamics.extremities) judges the sensor's hand shape, not a pulled offset.
 
 Offline (`fill_occlusions`) the same evidence finds the occluded runs, and each is filled from both sides:
 the prediction forward from the last trusted frame before it and backward from the first one after it
@@ -612,7 +614,9 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
     of frames filled from both sides: the online prediction from the last trusted frame before it,
     forward in time, and the same from the first trusted frame after it, backward in time, weighted
     linearly by nearness (at a recording's end, the one side there is). P is changed in place, each
-    limb's offsets from its carrier replaced; returns the (T, J) mask of the joints filled."""
+    limb's offsets from its carrier replaced; returns the (T, J) masks of the joints filled and of those
+    among them (and the hand tips and thumbs below them) that are the measurement pushed back out from
+    the torso (_push_out: the sensor's own pose, as online, where the prediction is not)."""
     T, J = P.shape[:2]
     carrier, limb_joint = limb_plan(layout)
     L = N_LIMBS
@@ -642,6 +646,7 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
                   occl_quiet)
         hidden[n] = np.where(on, kind, 0)
     filled = np.zeros((T, J), np.bool_)
+    back = np.zeros((T, J), np.bool_)
     for i in range(L):
         js = limb_joint[i][limb_joint[i] >= 0]
         c = carrier[i]
@@ -718,4 +723,5 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
             if _push_out(i, carrier, limb_joint, parents, lengths, frame, ok[n], 1.0 - dev[n], sigma, first,
                          len(js), occl, True):
                 P[n, pushed] = np.where(ok[n, pushed, None], frame[pushed], P[n, pushed])
-    return filled
+                back[n, pushed] = ok[n, pushed]
+    return filled, back

@@ -119,7 +119,7 @@ def correct_track(track: Track, layout: Layout, settings: Settings, g: np.ndarra
     swapped = np.zeros(ok.shape, dtype=np.bool_)
     swap_recording(positions, ok, hip_pair(layout), leg_pairs(layout), swapped)
     # occluded limbs (frozen on their carrier, or shrunk) filled from both sides (dynamics.occlusion)
-    occluded = fill_occlusions(layout, model.joint_offset, track.t, positions, ok, track.state == INFERRED)
+    occluded, pushed = fill_occlusions(layout, model.joint_offset, track.t, positions, ok, track.state == INFERRED)
     ik = IK(model)
     Q, held = ik.solve(positions, ok)
     V, A = estimate(track.t, Q)
@@ -164,7 +164,8 @@ def correct_track(track: Track, layout: Layout, settings: Settings, g: np.ndarra
     cause[occluded] |= CAUSE_OCCLUDED
     cause[held & modelled[None]] |= CAUSE_MISSING
     # hand tips and thumbs: constraints on the corrected hand (dynamics.extremities)
-    trusted = ok & ~fill & ~swapped & ~occluded
+    # (a limb pushed back out from the torso is the measurement put back: its tips and thumbs judged on it)
+    trusted = ok & ~fill & ~swapped & (~occluded | pushed)
     plan = extremity_plan(model, lengths)
     first = np.where(ok[:CALIBRATION_FRAMES, :, None], positions[:CALIBRATION_FRAMES], np.nan)
     extremities_recording(*plan, positions, ok, track.state, trusted, joints, state, N, cause,

@@ -280,6 +280,33 @@ def test_walk_small_drift_toward_the_torso_is_caught_by_lasting(walk, method):
     assert out < 0.6 * raw, f"{method}: drifting arm {out:.0f} mm vs raw {raw:.0f} mm"
 
 
+@pytest.mark.parametrize("method,share", [("online", 0.3), ("offline", 0.3)])
+def test_walk_drift_toward_the_torso_tips_and_thumb_pushed_back_too(walk, method, share):
+    """An arm sliding 25 % of the way to SpineMid (6-frame smooth onset) for 1 s at four places of the
+    walk: flagged within its onset and pushed back out, and its hand tip and thumb, which the sensor
+    pulled by the same share but the dynamic model leaves out, pushed back with it (their constraint on
+    the hand, dynamics.extremities, would otherwise take the pushed hand plus their pulled offset for a
+    measurement, or hold their last offset). Measured, against what the sensor saw: elbow, wrist, hand
+    online 12 mm vs 87 mm raw, offline 11; tip and thumb online 14 vs 98 mm raw, offline 12
+    (main b6f4573: online 79, offline 36)."""
+    rec, P = walk
+    spine_mid = KINECT_V2.index("SpineMid")
+    raw = out = 0.0
+    for start in WALK_STARTS:
+        Q = P.copy()
+        span = slice(start, start + WALK_LENGTH)
+        x = np.minimum(1.0, np.arange(1, WALK_LENGTH + 1) / DRIFT_ONSET)
+        w = DRIFT * x * x * (3.0 - 2.0 * x)
+        Q[span, ARM_L] = (1 - w[:, None, None]) * P[span][:, ARM_L] + w[:, None, None] * P[span, spine_mid, None]
+        J, C = _walk_run(rec, Q, method)
+        hit = ((C[span][:, ARM_L[:3]] & CAUSE_OCCLUDED) > 0).any(axis=1)
+        assert hit[:DRIFT_ONSET].any() and hit.mean() > 0.8, f"{method}: drift at frame {start}: {hit}"
+        tips = ARM_L[3:]
+        raw += np.linalg.norm(Q[span][:, tips] - P[span][:, tips], axis=-1).mean() * 1000 / len(WALK_STARTS)
+        out += np.linalg.norm(J[span][:, tips] - P[span][:, tips], axis=-1).mean() * 1000 / len(WALK_STARTS)
+    assert out < share * raw, f"{method}: drifting arm's tip and thumb {out:.0f} mm vs raw {raw:.0f} mm"
+
+
 @pytest.mark.parametrize("method", ["online", "offline"])
 def test_walk_collapse_at_a_body_entry_is_caught_at_once(walk, method):
     """A body that enters the view 1 s into the recording and whose arm collapses into the torso on its
