@@ -5,8 +5,9 @@ collapse or drift; a recording without occlusions is left alone; a freeze's rele
 shared walk (CMU 01_01): a frozen leg or arm flagged within three frames and predicted (frozen on its
 carrier, or held in camera space while the body walks on), a drift toward the other leg left as
 measured (it is not detectable: docs/accuracy.md), a 15 % drift of an arm toward the torso caught as a
-shrink that lasts, a collapse in the first frames of a body that enters mid-recording caught at once,
-and no flag on the clean walk. On a shared walk (CMU 16_15): a frozen leg predicted from the other leg's
+shrink that lasts, a 25 % one flagged within its onset with its hand tip and thumb pushed back out
+with the arm, a collapse in the first frames of a body that enters mid-recording caught at once, and no
+flag on the clean walk. On a shared walk (CMU 16_15): a frozen leg predicted from the other leg's
 mirror image half a gait cycle ago, well under half of the previous prediction's error."""
 from pathlib import Path
 
@@ -280,8 +281,8 @@ def test_walk_small_drift_toward_the_torso_is_caught_by_lasting(walk, method):
     assert out < 0.6 * raw, f"{method}: drifting arm {out:.0f} mm vs raw {raw:.0f} mm"
 
 
-@pytest.mark.parametrize("method,share", [("online", 0.3), ("offline", 0.3)])
-def test_walk_drift_toward_the_torso_tips_and_thumb_pushed_back_too(walk, method, share):
+@pytest.mark.parametrize("method", ["online", "offline"])
+def test_walk_drift_toward_the_torso_tips_and_thumb_pushed_back_too(walk, method):
     """An arm sliding 25 % of the way to SpineMid (6-frame smooth onset) for 1 s at four places of the
     walk: flagged within its onset and pushed back out, and its hand tip and thumb, which the sensor
     pulled by the same share but the dynamic model leaves out, pushed back with it (their constraint on
@@ -304,7 +305,7 @@ def test_walk_drift_toward_the_torso_tips_and_thumb_pushed_back_too(walk, method
         tips = ARM_L[3:]
         raw += np.linalg.norm(Q[span][:, tips] - P[span][:, tips], axis=-1).mean() * 1000 / len(WALK_STARTS)
         out += np.linalg.norm(J[span][:, tips] - P[span][:, tips], axis=-1).mean() * 1000 / len(WALK_STARTS)
-    assert out < share * raw, f"{method}: drifting arm's tip and thumb {out:.0f} mm vs raw {raw:.0f} mm"
+    assert out < 0.3 * raw, f"{method}: drifting arm's tip and thumb {out:.0f} mm vs raw {raw:.0f} mm"
 
 
 @pytest.mark.parametrize("method", ["online", "offline"])
