@@ -226,6 +226,7 @@ def _push_out(i, carrier, limb_joint, lparent, bone_length, P, ok, scale, sigma,
         for m in range(n):
             below = below and k != limb_joint[i, m]
         if below and ok[k]:
+            occl[k] = OCCL_PUSHED if scale >= 1.0 - SHRINK_FULL else OCCL_PREDICTED   # (published as repaired)
             for j in range(3):
                 P[k, j] = P[mc, j] + (P[k, j] - P[mc, j]) / scale
     return True
@@ -616,7 +617,7 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
     linearly by nearness (at a recording's end, the one side there is). P is changed in place, each
     limb's offsets from its carrier replaced; returns the (T, J) masks of the joints filled and of those
     among them (and the hand tips and thumbs below them) that are the measurement pushed back out from
-    the torso (_push_out: the sensor's own pose, as online, where the prediction is not)."""
+    the torso by less than 1 / (1 - SHRINK_FULL) (_push_out: the sensor's own pose, as online)."""
     T, J = P.shape[:2]
     carrier, limb_joint = limb_plan(layout)
     L = N_LIMBS
@@ -723,5 +724,7 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
             if _push_out(i, carrier, limb_joint, parents, lengths, frame, ok[n], 1.0 - dev[n], sigma, first,
                          len(js), occl, True):
                 P[n, pushed] = np.where(ok[n, pushed, None], frame[pushed], P[n, pushed])
-                back[n, pushed] = ok[n, pushed]
+                # the pushed measurement stands as such where the push amplifies its noise less than
+                # 1 / (1 - SHRINK_FULL) times (online: OCCL_PUSHED)
+                back[n, pushed] = ok[n, pushed] & (1.0 - dev[n] >= 1.0 - SHRINK_FULL)
     return filled, back

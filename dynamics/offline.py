@@ -170,6 +170,9 @@ def correct_track(track: Track, layout: Layout, settings: Settings, g: np.ndarra
     first = np.where(ok[:CALIBRATION_FRAMES, :, None], positions[:CALIBRATION_FRAMES], np.nan)
     extremities_recording(*plan, positions, ok, track.state, trusted, joints, state, N, cause,
                           initial_spread(first, plan[0], plan[1]))
+    tips = pushed & ~modelled[None]         # a hand tip or thumb pushed back out with its limb: repaired
+    state[tips] = REPAIRED
+    cause[tips] |= CAUSE_OCCLUDED
     intervals = [(int(k), int(s), int(e)) for k in np.flatnonzero(det.repair.any(axis=0))
                  for s, e in runs(det.repair[:, k])]
     return TrackResult(track, model, Q, Q2, N_raw, N, det, joints, state, cause, intervals,

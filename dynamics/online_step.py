@@ -800,6 +800,9 @@ def publish(s, trk):
     joints32, torque32, threshold_out, threshold32, orient32 = s.joints32, s.torque32, s.threshold_out, \
         s.threshold32, s.orient32
     for k in range(modelled.shape[0]):
+        if occl[k] and not modelled[k]:     # a hand tip or thumb pushed back out with its limb (occlusion)
+            state_out[k] = REPAIRED
+            cause_out[k] |= CAUSE_OCCLUDED
         for j in range(3):
             joints32[k, j] = joints_out[k, j]
         torque32[k] = torque_out[k]
