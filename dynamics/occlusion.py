@@ -67,7 +67,9 @@ within RADIAL_FIT plus RADIAL_SIGMAS times the error the push amplifies: an inde
 model, which a shrink of another kind fails. Where it fails, the limb's bones below its first joint keep
 their measured directions and only its first bone is predicted, blended with its measured direction
 while the shrink is small (SHRINK_SOME .. SHRINK_FULL). The predicted positions replace the limb's input;
-inverse kinematics then puts them on the body's fixed bone lengths.
+inverse kinematics then puts them on the body's fixed bone lengths. A pushed limb's joints that the
+dynamic model leaves out (a hand tip, a thumb: pulled by the same share) are pushed back with it, so that
+their constraint on the hand (dynamics.extremities) judges the sensor's hand shape, not a pulled offset.
 
 Offline (`fill_occlusions`) the same evidence finds the occluded runs, and each is filled from both sides:
 the prediction forward from the last trusted frame before it and backward from the first one after it
@@ -213,6 +215,20 @@ def _push_out(i, carrier, limb_joint, lparent, bone_length, P, ok, scale, sigma,
         occl[k] = OCCL_PUSHED if scale >= 1.0 - SHRINK_FULL else OCCL_PREDICTED
         for j in range(3):
             P[k, j] = P[mc, j] + (P[k, j] - P[mc, j]) / scale
+    # the joints the dynamic model leaves out that hang from the limb (a hand tip, a thumb) were pulled
+    # by the same share: pushed back with it (else their constraint on the hand, dynamics.extremities,
+    # would take the pushed hand plus their pulled offset for a measurement)
+    for k in range(P.shape[0]):
+        p = lparent[k]
+        below = False
+        for m in range(n):
+            below = below or p == limb_joint[i, m]
+        for m in range(n):
+            below = below and k != limb_joint[i, m]
+        if below and ok[k]:
+            occl[k] = OCCL_PUSHED if scale >= 1.0 - SHRINK_FULL else OCCL_PREDICTED   # (published as repaired)
+            for j in range(3):
+                P[k, j] = P[mc, j] + (P[k, j] - P[mc, j]) / scale
     return True
 
 
@@ -599,7 +615,9 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
     of frames filled from both sides: the online prediction from the last trusted frame before it,
     forward in time, and the same from the first trusted frame after it, backward in time, weighted
     linearly by nearness (at a recording's end, the one side there is). P is changed in place, each
-    limb's offsets from its carrier replaced; returns the (T, J) mask of the joints filled."""
+    limb's offsets from its carrier replaced; returns the (T, J) masks of the joints filled and of those
+    among them (and the hand tips and thumbs below them) that are the measurement pushed back out from
+    the torso by less than 1 / (1 - SHRINK_FULL) (_push_out: the sensor's own pose, as online)."""
     T, J = P.shape[:2]
     carrier, limb_joint = limb_plan(layout)
     L = N_LIMBS
@@ -629,6 +647,7 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
                   occl_quiet)
         hidden[n] = np.where(on, kind, 0)
     filled = np.zeros((T, J), np.bool_)
+    back = np.zeros((T, J), np.bool_)
     for i in range(L):
         js = limb_joint[i][limb_joint[i] >= 0]
         c = carrier[i]
@@ -699,9 +718,13 @@ def fill_occlusions(layout, joint_offset: np.ndarray, t: np.ndarray, P: np.ndarr
         dev = ((share[:, distal_m] - mu[distal_m]) * weight).sum(axis=1) / weight.sum()
         sigma = 1.0 / np.sqrt(weight.sum())
         first = np.linalg.norm(joint_offset[chain[0]]) * (1.0 - mu[0])
+        pushed = js.tolist() + [k for k in range(J) if parents[k] in js and k not in js]   # and a tip, a thumb
         for n in np.flatnonzero(hidden[:, i] == 2):
             frame = Pn[n].copy()
             if _push_out(i, carrier, limb_joint, parents, lengths, frame, ok[n], 1.0 - dev[n], sigma, first,
                          len(js), occl, True):
-                P[n, js] = frame[js]
-    return filled
+                P[n, pushed] = np.where(ok[n, pushed, None], frame[pushed], P[n, pushed])
+                # the pushed measurement stands as such where the push amplifies its noise less than
+                # 1 / (1 - SHRINK_FULL) times (online: OCCL_PUSHED)
+                back[n, pushed] = ok[n, pushed] & (1.0 - dev[n] >= 1.0 - SHRINK_FULL)
+    return filled, back

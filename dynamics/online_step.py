@@ -184,6 +184,7 @@ def restart(s, t):
             s.occ_on[i] = False
             s.occ_latched[i] = False
             s.occ_seen[i] = False
+            s.occ_was[i] = False        # an onset right after the restart fits its twin afresh
         s.occ_ring_n[1] = 0             # and so does the ring of the limbs' past offsets
         return RESTARTED
     return STEPPED
@@ -798,6 +799,9 @@ def publish(s, trk):
     joints32, torque32, threshold_out, threshold32, orient32 = s.joints32, s.torque32, s.threshold_out, \
         s.threshold32, s.orient32
     for k in range(modelled.shape[0]):
+        if occl[k] and not modelled[k]:     # a hand tip or thumb pushed back out with its limb (occlusion)
+            state_out[k] = REPAIRED
+            cause_out[k] |= CAUSE_OCCLUDED
         for j in range(3):
             joints32[k, j] = joints_out[k, j]
         torque32[k] = torque_out[k]
