@@ -47,11 +47,7 @@ The cue, per modelled joint k with data and two frames of history, at frame t:
   hand, a foot: the freest segments) is judged across its bone at LEAF times the threshold (its turn,
   real motion's heavy tail) and along it, beyond what the prediction itself changes the bone's length by
   (a turn's centripetal pull, which a prediction along straight lines overshoots), at RADIAL times a running
-  noise scale of its own (noise or a jump; no motion allowance), and its bone's length beyond its
-  calibrated length at RADIAL times a running noise scale of that difference: the noise of the frame's
-  two ends alone, without the prediction's (which the departure carries: 3.7 sigma^2 per joint for white
-  noise against 1), and on a bone a few centimetres long (a hand's) any spike lengthens it whatever its
-  direction; a shorter bone is not counted (a limb folding out of view); a joint between two bones adds the
+  noise scale of its own (noise or a jump; no motion allowance); a joint between two bones adds the
   length changes since the last frame of its bones to other such joints, at RADIAL times their running
   noise scales (the energy of the bone it shares with a neighbour counts for whichever of the two is
   taken out).
@@ -179,7 +175,7 @@ def initial_state(P, T, nbr, nbw):
     (n,), so that the first frame after them is judged (a person who just stepped in is protected from
     the first judged frame, not two frames later) by the body's own noise (a far or noisy body's feet
     depart from their neighbours' motion by centimetres every frame: a near body's scale would flag
-    them): (hist (4, J, 3), hist_t (2,), have (J,), scale2 (J, 5)) as jump_step keeps them. Each joint's
+    them): (hist (4, J, 3), hist_t (2,), have (J,), scale2 (J, 4)) as jump_step keeps them. Each joint's
     scale is the median of its departures' per-axis size over the calibration frames (as jump_step
     learns it, from the measurement: a median is not moved by a spike among them), and a joint on one
     bone's the median of its departures along the bone; the per-axis one never below S_PRIOR (the prior
@@ -187,7 +183,7 @@ def initial_state(P, T, nbr, nbw):
     P = np.asarray(P, dtype=np.float64)
     n, J = P.shape[0], P.shape[1]
     hist, hist_t, have, rho = predicted(P, T)
-    scale2 = np.full((J, 5), S_PRIOR * S_PRIOR)
+    scale2 = np.full((J, 4), S_PRIOR * S_PRIOR)
     if n < 3:
         return hist, hist_t, have, scale2
     rho = rho[2:]                                  # (n-2, J, 3), NaN where not predicted
@@ -224,16 +220,6 @@ def initial_state(P, T, nbr, nbw):
             good = np.isfinite(u)
             if good.sum() >= 3:
                 scale2[k, 1] = max(float(np.median(u[good])) / MEDIAN_1D, S_MIN) ** 2
-            # its bone's length against the calibration's (their median), as _grown
-            a = P[:, k] - P[:, p]
-            now = np.linalg.norm(a, axis=1)
-            dk = np.linalg.norm(P[:, k], axis=1)
-            cos2 = ((a * P[:, k]).sum(axis=1) / np.maximum(now * dk, 1e-9)) ** 2
-            zk = np.clip(dk, Z_MIN, Z_MAX) / Z_REF
-            u = np.abs(now - np.nanmedian(now)) / np.sqrt(cos2 * zk ** 4 + (1.0 - cos2) * zk ** 2)
-            u = u[np.isfinite(u)]
-            if len(u) >= 3:
-                scale2[k, 4] = max(float(np.median(u)) / MEDIAN_1D, S_MIN) ** 2
         else:
             # its bones' length changes from frame to frame (as _length_change), to the joints between two
             changes = []
@@ -369,36 +355,17 @@ def _chained(nbr, ok, have, k, n):
 
 
 @njit(cache=True, **INLINED)
-def _leaf_r2(P, rho, hist, k, p, e0, e1, e2, a0, a1, a2, t_ax2, t_lat2, rscale2, z, floor, length, lscale2):
+def _leaf_r2(P, rho, hist, k, p, e0, e1, e2, a0, a1, a2, t_ax2, t_lat2, rscale2, z, floor):
     """The departure e of a joint on one bone (head, hand, foot; p its parent) against its thresholds
     (squared) t_ax2, t_lat2 along and across the ray a. A rigid segment turning about its parent changes its bone's
     direction, not its length: the departure across the bone is the segment's angular acceleration
     (real motion's heavy tail: judged at LEAF times the thresholds); the part along it, beyond the
     centripetal pull of the turn, is the sensor's noise along the bone or a jump: judged at RADIAL times
-    its own running noise scale rscale2 (no motion allowance). And the bone does not grow: its measured
-    length beyond its calibrated `length` (NaN: unknown or the parent not measured) is judged at RADIAL
-    times a running noise scale of that difference, lscale2 (the noise of this frame's two ends alone,
-    where the departure carries the prediction's too; a spike on a bone a few centimetres long, a hand's,
-    lengthens it whatever its direction)."""
+    its own running noise scale rscale2 (no motion allowance)."""
     radial, proj, cos2, b0, b1, b2 = _radial(P, rho, hist, k, p, e0, e1, e2, a0, a1, a2)
     across = _r2(e0 - proj * b0, e1 - proj * b1, e2 - proj * b2, a0, a1, a2, t_ax2, t_lat2) / (LEAF * LEAF)
     t_r2 = max(RADIAL * RADIAL * rscale2 * (cos2 * z ** 4 + (1.0 - cos2) * z * z), floor * floor)
-    grown, f2 = _grown(P, k, p, length)
-    grown = max(grown, 0.0)
-    return across + radial * radial / t_r2 + grown * grown / max(RADIAL * RADIAL * lscale2 * f2, floor * floor)
-
-
-@njit(cache=True, **INLINED)
-def _grown(P, k, p, length):
-    """(change, f2): the bone from p to k measured now less its calibrated length (0 where that is NaN), and
-    the square of the noise's depth factor along it at k (axial (z/Z_REF)^2, lateral z/Z_REF)."""
-    a0, a1, a2 = P[k, 0] - P[p, 0], P[k, 1] - P[p, 1], P[k, 2] - P[p, 2]
-    now2 = a0 * a0 + a1 * a1 + a2 * a2
-    depth2 = P[k, 0] * P[k, 0] + P[k, 1] * P[k, 1] + P[k, 2] * P[k, 2]
-    cos2 = (a0 * P[k, 0] + a1 * P[k, 1] + a2 * P[k, 2]) ** 2 / (now2 * depth2) if now2 > 1e-18 and depth2 > 1e-18 else 0.0
-    z2 = min(Z_MAX * Z_MAX, max(Z_MIN * Z_MIN, depth2)) / (Z_REF * Z_REF)
-    change = np.sqrt(now2) - length if np.isfinite(length) else 0.0
-    return change, cos2 * z2 * z2 + (1.0 - cos2) * z2
+    return across + radial * radial / t_r2
 
 
 @njit(cache=True)
@@ -427,10 +394,9 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
     joint's filtered position and velocity (per second) at the first of them (the last frame's accepted
     position is taken in when the next frame comes: the online step may still rewrite it); have (J,)
     frames of history per joint (0-3: three, the filter has one), scale2
-    (J, 5) the running per-axis noise scale squared at Z_REF of e, that of its bones' length changes (of a
+    (J, 4) the running per-axis noise scale squared at Z_REF of e, that of its bones' length changes (of a
     joint on one bone: along its bone), the per-axis ones of rho (its own departure) and of rho - e (its
-    neighbours' interpolated departure), and (a joint on one bone) that of its bone's length less its
-    calibrated length, run (J,) frames
+    neighbours' interpolated departure), run (J,) frames
     in a row blamed, e_last (J, 6) the departure and the measurement at the last blamed frame. Scratch: rho, e (J, 3), ray
     (J, 3), thr (J, 2) (the thresholds, squared), r2, gain (J,), lr2 (J, 5), judged (J,). Returns whether
     any joint jumped."""
@@ -490,8 +456,7 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
         r2[k] = _r2(e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1], ray[k, 2], thr[k, 0], thr[k, 1])
         if nbr[k, 1] < 0:
             r2[k] = _leaf_r2(P, rho, hist, k, nbr[k, 0], e[k, 0], e[k, 1], e[k, 2], ray[k, 0], ray[k, 1],
-                             ray[k, 2], thr[k, 0], thr[k, 1], scale2[k, 1], z, floor,
-                             nlen[k, 0] if ok[nbr[k, 0]] else np.nan, scale2[k, 4])
+                             ray[k, 2], thr[k, 0], thr[k, 1], scale2[k, 1], z, floor)
         judged[k] = True
     # a joint between two bones: the lengthening of its bones to other such joints is evidence too (bones
     # do not grow; a turn keeps a bone's length); a bone measured shorter may be a limb folding out of
@@ -620,9 +585,6 @@ def jump_step(P, ok, t, nbr, nbw, nlen, hist, hist_t, have, scale2, run, e_last,
                                                      ray[k, 0], ray[k, 1], ray[k, 2])
             grow = radial * radial > MEDIAN_1D * MEDIAN_1D * scale2[k, 1] * (cos2 * z2 * z2 + (1.0 - cos2) * z2)
             scale2[k, 1] = max(scale2[k, 1] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
-            grown, f2 = _grown(P, k, nbr[k, 0], nlen[k, 0] if ok[nbr[k, 0]] else np.nan)
-            grow = grown * grown > MEDIAN_1D * MEDIAN_1D * scale2[k, 4] * f2
-            scale2[k, 4] = max(scale2[k, 4] * (GROW2 if grow else 1.0 / GROW2), S_MIN * S_MIN)
     # a jumped joint is put back at its own prediction (P - rho) plus the share of its neighbours'
     # departure n = rho - e that its own departure follows on clean frames: the regression coefficient
     # of rho on n, cov / var(n) = (var(rho) + var(n) - var(e)) / (2 var(n)), from the running scales, in
@@ -671,7 +633,7 @@ def jumps_recording(P, OK, T, nbr, nbw, nlen, alpha, floor, frames, JUMPED, DEPA
     hist = np.zeros((4, J, 3))
     hist_t = np.zeros(2)
     have = np.zeros(J, np.int64)
-    scale2 = np.full((J, 5), S_PRIOR * S_PRIOR)
+    scale2 = np.full((J, 4), S_PRIOR * S_PRIOR)
     run = np.zeros(J, np.int64)
     e_last = np.zeros((J, 6))
     rho, e, ray = np.zeros((J, 3)), np.zeros((J, 3)), np.zeros((J, 3))

@@ -126,9 +126,9 @@ FIELDS = (
           "position and velocity at the one before"),
     Field("jump_t", (2,), F8, STATE, "their times"),
     Field("jump_have", ("J",), I8, STATE, "frames of history per joint (0-3)"),
-    Field("jump_scale", ("J", 5), F8, STATE, "running per-axis noise scale squared at the reference depth, "
-          "of its bones' length changes (along the bone of a joint on one bone), of its own departure, of "
-          "its neighbours' and (a joint on one bone) of its bone's length against the calibrated one"),
+    Field("jump_scale", ("J", 4), F8, STATE, "running per-axis noise scale squared at the reference depth, "
+          "of its bones' length changes (along the bone of a joint on one bone), of its own departure and of "
+          "its neighbours'"),
     Field("jump_swp", ("J",), B1, STATE, "the legs' un-swapping of the last frame"),
     Field("jump_run", ("J",), I8, STATE, "frames in a row the joint was blamed for a jump"),
     Field("jump_e_last", ("J", 6), F8, STATE, "departure and measurement at the joint's last blamed frame"),

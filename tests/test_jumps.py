@@ -203,17 +203,16 @@ HANDS_FEET = [KINECT_V2.index(n) for n in ("HandLeft", "HandRight", "FootLeft", 
 def test_small_spikes_on_the_hands_and_feet_of_a_far_noisy_body_are_caught(mode):
     """Hands and feet 3 m from the sensor with 8 mm of depth-growing jitter: each hangs on one bone from a
     joint as noisy as itself, so its departure from its parent's motion carries both joints' noise, and
-    across its bone it is judged at LEAF times its threshold (its turn: real motion's heavy tail). Its
-    bone's length beyond the calibrated one is judged too (the noise of the frame's two ends alone, and a
-    hand's bone, a few centimetres, lengthens under a spike in any direction): 5-15 cm spikes there are a
-    few noise scales, two thirds are caught."""
+    across its bone it is judged at LEAF times its threshold (its turn: real motion's heavy tail). 5-15 cm
+    spikes there are a few noise scales: about half are caught. This guards what main does; branch recall5
+    raised it to 0.69 / 0.80 by judging the least-noise residual, but that put a clean walk's foot 5 cm
+    off at its toe-off (test_corrections' swap walk, docs/accuracy.md)."""
     rec, events = _far_walk(3, HANDS_FEET, distance=3.0, jitter=0.008)
     recall, false_flags = _recall_and_calm_flags(rec, events, mode)
     assert len(events) >= 50
-    # measured (branch recall7): online 0.67, offline 0.71 (main d151457, before the length test: 0.49 and
-    # 0.64); calm frame-joints flagged online 0.11 % (main 0.12 %), offline 4.5 % (its whole-recording
-    # torque detector's on a far, noisy body, not the jump test's)
-    assert recall >= (0.62 if mode == "online" else 0.66), recall
+    # measured on main d151457: online 0.49, offline 0.64; calm frame-joints flagged online 0.12 %,
+    # offline 4.5 % (its whole-recording torque detector's on a far, noisy body, not the jump test's)
+    assert recall >= (0.45 if mode == "online" else 0.58), recall
     assert false_flags <= (0.01 if mode == "online" else 0.05), false_flags
 
 
