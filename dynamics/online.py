@@ -36,7 +36,8 @@ WINDOW_CAPACITY = 512   # frames a rolling window can hold (2 s at 30 Hz needs 6
 # what a frame's arrays must be to go to the kernel as they are (else they are converted first): these
 # dtypes and dimensions (checked here), of the body's joints in C order (checked by the kernel: MISFIT)
 _NDARRAY, _F8, _U1 = np.ndarray, np.dtype(np.float64), np.dtype(np.uint8)
-_MISFIT, _packed, _new = K.MISFIT, CorrectedBody.packed, object.__new__
+MISFIT_LOG_EVERY = 10.0    # s between the error lines about one body that is not of the layout
+_MISFIT, _DUPLICATE, _packed, _new = K.MISFIT, K.DUPLICATE, CorrectedBody.packed, object.__new__
 
 
 @dataclass(frozen=True)
@@ -126,6 +127,9 @@ class BodyState:
         self.calib_t: list[float] = []
         self.calib_jumps = CalibrationJumps(layout, settings.jump_alpha, settings.jump_floor, settings.jump_frames)
         self.last_seen = -np.inf
+        self.t_stepped = -np.inf            # the last frame's time while calibrating (the kernel keeps its own)
+        self.repeated = False               # the last step was a frame no later than the one before it
+        self.last: CorrectedBody | None = None   # what corrected() last published
         self.last_good = np.zeros((layout.n_joints, 3))   # hold-last for joints missing while calibrating
         J = layout.n_joints
         # what is published (the kernel writes these once it runs): joints, raw input, states, torques, the
@@ -267,14 +271,20 @@ class BodyState:
         self.last_seen = t
         run = self._run
         if run is not None:
-            if not (P.__class__ is _NDARRAY and P.dtype is _F8 and P.ndim == 2 and S.__class__ is _NDARRAY
-                    and S.dtype is _U1 and S.ndim == 1) or run(self._address, P, S, t) == _MISFIT:
-                run(self._address, *self._converted(P, S), t)
+            status = _MISFIT
+            if (P.__class__ is _NDARRAY and P.dtype is _F8 and P.ndim == 2 and S.__class__ is _NDARRAY
+                    and S.dtype is _U1 and S.ndim == 1):
+                status = run(self._address, P, S, t)
+            if status == _MISFIT:
+                status = run(self._address, *self._converted(P, S), t)
+            self.repeated = status == _DUPLICATE
             return self.out
         P, S = self._converted(P, S)
-        # a frame no later than the last calibration frame: that frame's output again, as the kernel does
-        if self.calib_t and t - self.calib_t[-1] < MIN_STEP:
+        # a frame no later than the last one stepped: that frame's output again, as the kernel does
+        self.repeated = t - self.t_stepped < MIN_STEP
+        if self.repeated:
             return self.out
+        self.t_stepped = t
         if self.kernel is None:
             good = usable(P, S)
             jumped, X = None, None
@@ -319,16 +329,24 @@ class BodyState:
             if (P.__class__ is _NDARRAY and P.dtype is _F8 and P.ndim == 2 and S.__class__ is _NDARRAY
                     and S.dtype is _U1 and S.ndim == 1):
                 self.last_seen = t
-                if run(self._address, P, S, t) != _MISFIT:
-                    return _packed(self.id, self.block.tobytes(), S, self.where)
+                status = run(self._address, P, S, t)
+                if status == _DUPLICATE and self.last is not None:
+                    return self.last
+                if status != _MISFIT:
+                    last = self.last = _packed(self.id, self.block.tobytes(), S, self.where)
+                    return last
         joints, raw, st, torque, threshold, cause, orient = self.step(t, body, sensor_gravity)
+        if self.repeated and self.last is not None:
+            return self.last                # the last frame's body whole, its tracking states too
         track = body.state
         if not (track.__class__ is np.ndarray and track.dtype is _U1):
             track = np.asarray(track, np.uint8)
         if self._run is not None:
-            return CorrectedBody.packed(self.id, self.block.tobytes(), track, self.where)
-        return CorrectedBody(self.id, joints.copy(), raw.copy(), st.copy(), torque.copy(), track, threshold.copy(),
-                             orient.copy(), cause.copy())
+            last = self.last = CorrectedBody.packed(self.id, self.block.tobytes(), track, self.where)
+            return last
+        last = self.last = CorrectedBody(self.id, joints.copy(), raw.copy(), st.copy(), torque.copy(), track,
+                                         threshold.copy(), orient.copy(), cause.copy())
+        return last
 
 
 class Pipeline:
@@ -342,6 +360,7 @@ class Pipeline:
         self.bodies: dict[int, BodyState] = {}
         self.seq = 0
         self.sensor_gravity: np.ndarray | None = None   # set by a source that measures it (accelerometer, floor)
+        self.misfit_logged: dict[int, float] = {}        # body id -> when a body not of the layout was last said
 
     def step(self, frame: Frame) -> CorrectedFrame:
         """The corrected frame; never raises on bad data (a body whose step fails is restarted)."""
@@ -354,11 +373,20 @@ class Pipeline:
             try:
                 out.append(state.corrected(t, body, self.sensor_gravity))
             except Exception:     # noqa: BLE001 - the sensor loop must go on; the body starts over
+                J = self.layout.n_joints
+                if np.size(body.positions) != 3 * J or np.size(body.state) != J:
+                    if not 0.0 <= t - self.misfit_logged.get(body.id, -np.inf) < MISFIT_LOG_EVERY:
+                        self.misfit_logged[body.id] = t
+                        log.error("body %s at t=%.3f not published: %s positions and %s states for the %d "
+                                  "joints of %s", body.id, t, np.shape(body.positions), np.shape(body.state), J,
+                                  self.layout.name)
+                    del bodies[body.id]
+                    continue
                 log.exception("body %s: step failed at t=%.3f; restarting its state", body.id, t)
                 state = bodies[body.id] = BodyState(self.layout, body.id, self.settings)
                 try:
                     out.append(state.corrected(t, body, self.sensor_gravity))
-                except Exception as e:  # noqa: BLE001 - not a body of this layout (e.g. the wrong joint count)
+                except Exception as e:  # noqa: BLE001 - failed from a fresh state too: this frame goes
                     log.error("body %s at t=%.3f not published: %s", body.id, t, e)
                     del bodies[body.id]
         # bodies unseen for `forget` s are dropped (none can be when the one known body was seen just now)

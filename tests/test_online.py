@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 
 from physkel.drivers.files import read_recording
 from physkel.dynamics.frames import REPAIRED, Body, Frame, Recording
-from physkel.dynamics.online import OnlineSettings, Pipeline
+from physkel.dynamics.online import MISFIT_LOG_EVERY, OnlineSettings, Pipeline
 
 from conftest import SHARED_DATA
 
@@ -145,16 +145,17 @@ def test_a_frame_that_repeats_the_last_time_publishes_the_last_output_whole():
     for f in rec.frames:
         b = f.bodies[0]
         last, want = pipe.step(f).bodies[0], ref.step(f).bodies[0]
-        late = Body(b.id, b.positions + 0.05, b.state)
+        late = Body(b.id, b.positions + 0.05, np.where(b.state == 2, 1, 2).astype(np.uint8))
         again = pipe.step(Frame(f.t, (late,))).bodies[0]
-        for name in ("joints", "raw", "state", "torque", "threshold", "cause", "orient"):
+        for name in ("joints", "raw", "state", "track", "torque", "threshold", "cause", "orient"):
             assert np.array_equal(getattr(again, name), getattr(last, name), equal_nan=True), name
             assert np.array_equal(getattr(last, name), getattr(want, name), equal_nan=True), name
 
 
 def test_a_body_that_is_not_of_the_layout_is_left_out_and_the_others_go_on(caplog):
     """A body with the wrong number of joints (a library caller's mistake) is not published, with one error
-    line naming it, every frame it comes in; the body beside it is corrected as if it were alone."""
+    line naming it (no traceback, at most one every MISFIT_LOG_EVERY s); the body beside it is corrected as
+    if it were alone."""
     rec = read_recording(REPO_FIXTURE)
     alone, both = Pipeline(layout=rec.layout), Pipeline(layout=rec.layout)
     for n, f in enumerate(rec.frames):
@@ -164,8 +165,11 @@ def test_a_body_that_is_not_of_the_layout_is_left_out_and_the_others_go_on(caplo
         assert [x.id for x in out.bodies] == [b.id]
         assert np.array_equal(out.bodies[0].joints, ref.bodies[0].joints)
         assert np.array_equal(out.bodies[0].state, ref.bodies[0].state)
-    errors = [r.getMessage() for r in caplog.records if "not published" in r.getMessage()]
-    assert len(errors) == len(rec.frames) and all(e.startswith("body 7 at t=") for e in errors), errors
+    assert rec.frames[-1].t < MISFIT_LOG_EVERY
+    assert [r.getMessage() for r in caplog.records] == [
+        f"body 7 at t={rec.frames[0].t:.3f} not published: (25, 2) positions and (20,) states for the 25 joints "
+        "of kinect_v2"]
+    assert not [r for r in caplog.records if r.exc_info]
 
 
 def test_valid_joints_are_the_measurement_and_repairs_carry_its_offset(shared_data):
