@@ -162,9 +162,10 @@ def _placed(clip):
     return rec, P
 
 
-def _walk_inject(P, mode, start, limb, other, carrier, length=WALK_LENGTH):
-    """benchmarks/corrupt.py's occlusions: frozen on the carrier (or held in camera space), drifting 25 % of the way toward the same
-    joints of the other limb (6-frame smoothstep onset), or collapsing 70 % of the way to `carrier`."""
+def _walk_inject(P, mode, start, limb, other, carrier, length=WALK_LENGTH, share=DRIFT):
+    """benchmarks/corrupt.py's occlusions: frozen on the carrier (or held in camera space), drifting `share`
+    (25 %) of the way toward the same joints of the other limb ("drift-limb") or toward `carrier`
+    ("drift-torso"; 6-frame smoothstep onset), or collapsing 70 % of the way to `carrier`."""
     Q = P.copy()
     span = slice(start, start + length)
     if mode == "freeze":
@@ -173,10 +174,10 @@ def _walk_inject(P, mode, start, limb, other, carrier, length=WALK_LENGTH):
     if mode == "hold":      # held where it was last seen in the sensor's space, while the body walks on
         Q[span, limb] = P[start - 1, limb]
         return Q
-    if mode == "drift-limb":
+    if mode in ("drift-limb", "drift-torso"):
         x = np.minimum(1.0, np.arange(1, length + 1) / DRIFT_ONSET)
-        w = DRIFT * x * x * (3.0 - 2.0 * x)
-        target = P[span][:, other]
+        w = share * x * x * (3.0 - 2.0 * x)
+        target = P[span][:, other] if mode == "drift-limb" else P[span, carrier, None]
     else:
         w = 0.7 * np.minimum(1.0, np.arange(1, length + 1) / 3.0)
         target = P[span, carrier, None]
@@ -264,14 +265,10 @@ def test_walk_small_drift_toward_the_torso_is_caught_by_lasting(walk, method):
     back out. Measured: online 19 mm against 52 mm raw, offline 16, flagged from its 11th frame (main:
     never flagged, 52 mm)."""
     rec, P = walk
-    spine_mid = KINECT_V2.index("SpineMid")
     raw = out = 0.0
     for start in WALK_STARTS:
-        Q = P.copy()
         span = slice(start, start + WALK_LENGTH)
-        x = np.minimum(1.0, np.arange(1, WALK_LENGTH + 1) / DRIFT_ONSET)
-        w = 0.15 * x * x * (3.0 - 2.0 * x)
-        Q[span, ARM_L] = (1 - w[:, None, None]) * P[span][:, ARM_L] + w[:, None, None] * P[span, spine_mid, None]
+        Q = _walk_inject(P, "drift-torso", start, ARM_L, ARM_R, SPINE_MID, share=0.15)
         J, C = _walk_run(rec, Q, method)
         scored = ARM_L[:3]
         hit = ((C[span][:, scored] & CAUSE_OCCLUDED) > 0).any(axis=1)
@@ -291,14 +288,10 @@ def test_walk_drift_toward_the_torso_tips_and_thumb_pushed_back_too(walk, method
     online 12 mm vs 87 mm raw, offline 11; tip and thumb online 14 vs 98 mm raw, offline 12
     (main b6f4573: online 79, offline 36)."""
     rec, P = walk
-    spine_mid = KINECT_V2.index("SpineMid")
     raw = out = 0.0
     for start in WALK_STARTS:
-        Q = P.copy()
         span = slice(start, start + WALK_LENGTH)
-        x = np.minimum(1.0, np.arange(1, WALK_LENGTH + 1) / DRIFT_ONSET)
-        w = DRIFT * x * x * (3.0 - 2.0 * x)
-        Q[span, ARM_L] = (1 - w[:, None, None]) * P[span][:, ARM_L] + w[:, None, None] * P[span, spine_mid, None]
+        Q = _walk_inject(P, "drift-torso", start, ARM_L, ARM_R, SPINE_MID)
         J, C = _walk_run(rec, Q, method)
         hit = ((C[span][:, ARM_L[:3]] & CAUSE_OCCLUDED) > 0).any(axis=1)
         assert hit[:DRIFT_ONSET].any() and hit.mean() > 0.8, f"{method}: drift at frame {start}: {hit}"
@@ -317,8 +310,7 @@ def test_walk_collapse_at_a_body_entry_is_caught_at_once(walk, method):
     online 55 mm vs 271 mm raw (flagged from its 3rd frame), offline 5 mm (from its 2nd)."""
     rec, P = walk
     absent, start = 30, 42
-    spine_mid = KINECT_V2.index("SpineMid")
-    Q = _walk_inject(P, "collapse", start, ARM_L, ARM_R, spine_mid)
+    Q = _walk_inject(P, "collapse", start, ARM_L, ARM_R, SPINE_MID)
     J, C = _walk_run(rec, Q, method, absent=absent)
     span, scored = slice(start, start + WALK_LENGTH), ARM_L[:3]
     hit = ((C[span][:, scored] & CAUSE_OCCLUDED) > 0).any(axis=1)
